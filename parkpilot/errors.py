@@ -1,0 +1,31 @@
+"""Project exceptions. Each names the source (file), the field and what was expected, so the CLI can
+print one line and exit 2 without a traceback."""
+from __future__ import annotations
+
+
+class ParkpilotError(Exception):
+    """Base class for bad input the user can fix (scene, recording, config, CAN frame, checkpoint)."""
+
+    def __init__(self, message: str, *, source: str | None = None, field: str | None = None):
+        self.source = source
+        self.field = field
+        self.message = message
+        parts = [p for p in (source, field) if p]
+        prefix = ": ".join(parts)
+        super().__init__(f"{prefix}: {message}" if prefix else message)
+
+
+class SceneError(ParkpilotError):
+    """A scene file is missing, malformed or geometrically invalid."""
+
+
+class ConfigError(ParkpilotError):
+    """A configuration file or value is invalid."""
+
+
+class RecordingError(ParkpilotError):
+    """A recording is corrupt, truncated, of an unsupported version, or otherwise unreadable."""
+
+
+class PlanningError(ParkpilotError):
+    """No collision-free path to the goal exists (or none was found)."""

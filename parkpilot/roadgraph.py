@@ -1,0 +1,209 @@
+"""The drivable graph: road and aisle centre-lines, noded where they meet, as a weighted networkx graph.
+
+Used to validate reachability, measure driving distances for episode sampling, and route the expert.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import networkx as nx
+import numpy as np
+from shapely.geometry import LineString, Point
+from shapely.ops import nearest_points, substring
+
+from parkpilot.types import Slot
+
+SNAP_TOL = 1.0        # endpoints this close to another centre-line are joined to it, m
+SLOT_ACCESS_TOL = 1.0  # a slot's entry may lie this far beyond its aisle's half-width, m
+
+
+@dataclass(frozen=True)
+class Location:
+    """A point on the graph: on edge (u, v), `s` metres from u along the edge's geometry."""
+
+    u: int
+    v: int
+    s: float
+    x: float
+    y: float
+    yaw: float          # tangent direction, from u towards v
+    kind: str           # "road" | "aisle"
+    name: str
+
+
+class RoadGraph:
+    def __init__(self, graph: nx.Graph, nodes: dict[int, tuple[float, float]], entrances: list[Location]):
+        self.g = graph
+        self.nodes = nodes
+        self.entrances = entrances
+        self._components = {n: i for i, comp in enumerate(nx.connected_components(graph)) for n in comp}
+
+    # --- construction -------------------------------------------------------------------------------
+    @staticmethod
+    def from_scene(scene) -> "RoadGraph":
+        items = [(p.name, p.kind, p.width, LineString(p.points)) for p in (*scene.roads, *scene.aisles)]
+        items = _snap_endpoints(items)
+        graph = nx.Graph()
+        keys: dict[tuple[int, int], int] = {}
+
+        def node(pt) -> int:
+            key = (round(pt[0] * 100), round(pt[1] * 100))
+            if key not in keys:
+                keys[key] = len(keys)
+            return keys[key]
+
+        for i, (name, kind, width, line) in enumerate(items):
+            # Cutting at every vertex too keeps two routes between the same junctions as separate
+            # edges (a plain Graph would keep only the shorter one).
+            cuts = {round(line.project(Point(c)), 6) for c in line.coords}
+            for j, (_, _, _, other) in enumerate(items):
+                if i == j:
+                    continue
+                inter = line.intersection(other.buffer(1e-6))
+                for geom in getattr(inter, "geoms", [inter]):
+                    if geom.is_empty:
+                        continue
+                    for c in geom.coords:
+                        cuts.add(round(line.project(Point(c)), 6))
+            cuts_sorted = sorted(cuts)
+            for a, b in zip(cuts_sorted[:-1], cuts_sorted[1:]):
+                if b - a < 1e-3:
+                    continue
+                piece = substring(line, a, b)
+                coords = np.asarray(piece.coords)
+                u, v = node(coords[0]), node(coords[-1])
+                if u == v:
+                    continue
+                if graph.has_edge(u, v) and graph.edges[u, v]["length"] <= piece.length:
+                    continue
+                graph.add_edge(u, v, length=piece.length, coords=coords, start=u, kind=kind, name=name,
+                               width=width)
+        nodes = {idx: (k[0] / 100.0, k[1] / 100.0) for k, idx in keys.items()}
+        rg = RoadGraph(graph, nodes, [])
+        for e in scene.entrances:
+            loc = rg.locate(e.position, kinds=("road",))
+            if loc is not None:
+                rg.entrances.append(loc)
+        return rg
+
+    # --- queries ------------------------------------------------------------------------------------
+    def edge_coords(self, u: int, v: int) -> np.ndarray:
+        """Geometry of edge (u, v), oriented from u to v."""
+        d = self.g.edges[u, v]
+        return d["coords"] if d["start"] == u else d["coords"][::-1]
+
+    def locate(self, xy, kinds: tuple[str, ...] = ("road", "aisle"), max_dist: float | None = None
+               ) -> Location | None:
+        """Nearest graph point to xy on an edge of one of `kinds` (within the edge's half-width plus
+        `max_dist` if given)."""
+        best = None
+        p = Point(xy)
+        for u, v, d in self.g.edges(data=True):
+            if d["kind"] not in kinds:
+                continue
+            line = LineString(self.edge_coords(u, v))
+            dist = line.distance(p)
+            limit = 0.5 * d["width"] + (max_dist if max_dist is not None else math.inf)
+            if dist <= limit and (best is None or dist < best[0]):
+                best = (dist, u, v, line)
+        if best is None:
+            return None
+        _, u, v, line = best
+        return self._location(u, v, line.project(p))
+
+    def _location(self, u: int, v: int, s: float) -> Location:
+        coords = self.edge_coords(u, v)
+        line = LineString(coords)
+        s = min(max(s, 0.0), line.length)
+        pt = line.interpolate(s)
+        a = line.interpolate(max(s - 0.05, 0.0))
+        b = line.interpolate(min(s + 0.05, line.length))
+        d = self.g.edges[u, v]
+        return Location(u, v, s, pt.x, pt.y, math.atan2(b.y - a.y, b.x - a.x), d["kind"], d["name"])
+
+    def slot_access(self, slot: Slot) -> Location | None:
+        """Point on an aisle centre-line in front of the slot's entry edge."""
+        entry = (slot.x - 0.5 * slot.length * math.cos(slot.yaw),
+                 slot.y - 0.5 * slot.length * math.sin(slot.yaw))
+        return self.locate(entry, kinds=("aisle",), max_dist=SLOT_ACCESS_TOL)
+
+    def reachable_from_entrance(self, slot: Slot) -> bool:
+        loc = self.slot_access(slot)
+        if loc is None:
+            return False
+        comp = self._components.get(loc.u)
+        return any(self._components.get(e.u) == comp for e in self.entrances)
+
+    def distance_field(self, loc: Location) -> dict[int, float]:
+        """Driving distance along the graph from `loc` to every node."""
+        length = self.g.edges[loc.u, loc.v]["length"]
+        du = nx.single_source_dijkstra_path_length(self.g, loc.u, weight="length")
+        dv = nx.single_source_dijkstra_path_length(self.g, loc.v, weight="length")
+        out: dict[int, float] = {}
+        for n in set(du) | set(dv):
+            out[n] = min(loc.s + du.get(n, math.inf), (length - loc.s) + dv.get(n, math.inf))
+        return out
+
+    def route(self, a: Location, b: Location) -> tuple[np.ndarray, float]:
+        """Shortest polyline along the graph from a to b, and its length."""
+        best: tuple[float, list] | None = None
+        if {a.u, a.v} == {b.u, b.v}:
+            sb = b.s if (a.u, a.v) == (b.u, b.v) else self.g.edges[a.u, a.v]["length"] - b.s
+            best = (abs(sb - a.s), [("direct", sb)])
+        la = self.g.edges[a.u, a.v]["length"]
+        lb = self.g.edges[b.u, b.v]["length"]
+        for na, ca in ((a.u, a.s), (a.v, la - a.s)):
+            dist, paths = nx.single_source_dijkstra(self.g, na, weight="length")
+            for nb, cb in ((b.u, b.s), (b.v, lb - b.s)):
+                if nb in dist and (best is None or ca + dist[nb] + cb < best[0]):
+                    best = (ca + dist[nb] + cb, [("path", na, paths[nb], nb)])
+        if best is None:
+            raise ValueError("no route between the two locations")
+        total, plan = best
+        line_a = LineString(self.edge_coords(a.u, a.v))
+        if plan[0][0] == "direct":
+            return np.asarray(substring(line_a, a.s, plan[0][1]).coords), total
+        _, na, path, nb = plan[0]
+        parts = [np.asarray(substring(line_a, a.s, 0.0 if na == a.u else la).coords)]
+        for n0, n1 in zip(path[:-1], path[1:]):
+            parts.append(self.edge_coords(n0, n1))
+        line_b = LineString(self.edge_coords(b.u, b.v))
+        parts.append(np.asarray(substring(line_b, 0.0 if nb == b.u else lb, b.s).coords))
+        pts = np.vstack([p for p in parts if len(p)])
+        keep = np.ones(len(pts), dtype=bool)
+        keep[1:] = np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-3
+        return pts[keep], total
+
+    def samples(self, spacing: float = 1.0) -> list[Location]:
+        """Points every `spacing` metres along every edge."""
+        out = []
+        for u, v, d in self.g.edges(data=True):
+            n = max(int(d["length"] // spacing), 1)
+            for k in range(n + 1):
+                out.append(self._location(u, v, d["length"] * k / n))
+        return out
+
+    def total_length(self, kind: str | None = None) -> float:
+        return sum(d["length"] for _, _, d in self.g.edges(data=True) if kind in (None, d["kind"]))
+
+
+def _snap_endpoints(items):
+    """Join endpoints that stop just short of (or just past) another centre-line onto that line."""
+    out = []
+    for i, (name, kind, width, line) in enumerate(items):
+        coords = [tuple(c) for c in line.coords]
+        for end in (0, -1):
+            p = Point(coords[end])
+            best = None
+            for j, (_, _, _, other) in enumerate(items):
+                if i == j:
+                    continue
+                d = other.distance(p)
+                if 1e-9 < d <= SNAP_TOL and (best is None or d < best[0]):
+                    best = (d, other)
+            if best is not None:
+                q = nearest_points(best[1], p)[0]
+                coords[end] = (q.x, q.y)
+        out.append((name, kind, width, LineString(coords)))
+    return out

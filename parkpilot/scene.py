@@ -1,0 +1,420 @@
+"""Scene files: a parking lot and the roads around it, as data (TOML), validated on load.
+
+A scene has a lot (boundary walls, rows of perpendicular slots, aisles, pillars, islands, entrances)
+and roads (centre-lines with widths) that connect to the entrances. Road and aisle centre-lines form the
+drivable graph (see roadgraph.py). Every error names the file, the field and what was expected.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import shapely
+from shapely.geometry import LineString, MultiLineString, Point, Polygon
+
+from parkpilot.errors import SceneError
+from parkpilot.geometry import rect_corners
+from parkpilot.types import Slot
+
+SCHEMA_VERSION = 1
+SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
+DEFAULT_SCENE = SCENES_DIR / "default.toml"
+
+
+@dataclass(frozen=True)
+class Row:
+    name: str
+    first_center: tuple[float, float]
+    heading: float                    # rad, from the aisle into the slot
+    along: float                      # rad, direction in which slot centres step
+    count: int
+    slot_width: float
+    slot_length: float
+    markings: str
+
+
+@dataclass(frozen=True)
+class Polyline:
+    name: str
+    points: np.ndarray                # (N, 2)
+    width: float
+    kind: str                         # "road" | "aisle"
+
+    @cached_property
+    def line(self) -> LineString:
+        return LineString(self.points)
+
+    @cached_property
+    def area(self) -> Polygon:
+        return self.line.buffer(0.5 * self.width, cap_style="flat", join_style="round")
+
+
+@dataclass(frozen=True)
+class Pillar:
+    name: str
+    center: tuple[float, float]
+    size: tuple[float, float]
+    yaw: float
+    height: float
+
+    def corners(self) -> np.ndarray:
+        return rect_corners(self.center[0], self.center[1], self.yaw, self.size[0], self.size[1])
+
+
+@dataclass(frozen=True)
+class Island:
+    name: str
+    polygon: np.ndarray
+    height: float
+
+
+@dataclass(frozen=True)
+class Entrance:
+    name: str
+    position: tuple[float, float]
+    width: float
+    road: str
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str
+    source: str
+    text: str                         # the file's contents, stored verbatim in recordings
+    boundary: np.ndarray              # (N, 2) lot wall polygon
+    wall_height: float
+    rows: tuple[Row, ...]
+    slots: tuple[Slot, ...]
+    aisles: tuple[Polyline, ...]
+    roads: tuple[Polyline, ...]
+    pillars: tuple[Pillar, ...]
+    islands: tuple[Island, ...]
+    entrances: tuple[Entrance, ...]
+    description: str = ""
+    marking_width: float = 0.12
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+    @cached_property
+    def lot_polygon(self) -> Polygon:
+        return Polygon(self.boundary)
+
+    @cached_property
+    def drivable(self) -> Polygon:
+        """Lot interior plus road surfaces (islands and pillars not removed)."""
+        return shapely.union_all([self.lot_polygon] + [r.area for r in self.roads])
+
+    @cached_property
+    def graph(self):
+        from parkpilot.roadgraph import RoadGraph
+        return RoadGraph.from_scene(self)
+
+    def slot(self, slot_id: int) -> Slot:
+        return self.slots[slot_id]
+
+    def wall_lines(self) -> list[np.ndarray]:
+        """Lot boundary with the entrance gaps cut out, as polylines (each (N, 2))."""
+        ring = LineString(np.vstack([self.boundary, self.boundary[:1]]))
+        for e in self.entrances:
+            ring = ring.difference(Point(e.position).buffer(0.5 * e.width))
+        return _lines_of(ring)
+
+    def curb_lines(self) -> list[np.ndarray]:
+        """Road edges outside the lot: the curbs a car leaving the road would hit."""
+        if not self.roads:
+            return []
+        roads = shapely.union_all([r.area for r in self.roads])
+        edges = roads.boundary.difference(self.lot_polygon.buffer(0.05))
+        return _lines_of(edges)
+
+    def bounds(self) -> tuple[float, float, float, float]:
+        return self.drivable.bounds
+
+    def summary(self) -> dict:
+        road_len = sum(r.line.length for r in self.roads)
+        return {
+            "name": self.name,
+            "file": self.source,
+            "sha256": self.sha256,
+            "slots": len(self.slots),
+            "rows": len(self.rows),
+            "aisles": len(self.aisles),
+            "entrances": len(self.entrances),
+            "roads": len(self.roads),
+            "pillars": len(self.pillars),
+            "islands": len(self.islands),
+            "road_length_m": round(road_len, 2),
+            "aisle_length_m": round(sum(a.line.length for a in self.aisles), 2),
+            "lot_area_m2": round(self.lot_polygon.area, 2),
+            "reachable_slots": len(self.slots),
+        }
+
+
+def _lines_of(geom) -> list[np.ndarray]:
+    if geom.is_empty:
+        return []
+    if isinstance(geom, LineString):
+        return [np.asarray(geom.coords)]
+    if isinstance(geom, MultiLineString):
+        return [np.asarray(g.coords) for g in geom.geoms]
+    return [np.asarray(g.coords) for g in getattr(geom, "geoms", []) if isinstance(g, LineString)]
+
+
+# --- loading ----------------------------------------------------------------------------------------
+
+class _Reader:
+    """Typed access to a TOML table that records which keys were used, so unknown keys are errors."""
+
+    def __init__(self, table: Any, path: str, source: str):
+        if not isinstance(table, dict):
+            raise SceneError(f"expected a table, got {_tname(table)}", source=source, field=path)
+        self.t, self.path, self.source = table, path, source
+        self.used: set[str] = set()
+
+    def _f(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def _get(self, key: str, default: Any):
+        self.used.add(key)
+        if key not in self.t:
+            if default is _REQUIRED:
+                raise SceneError("missing required field", source=self.source, field=self._f(key))
+            return default
+        return self.t[key]
+
+    def str(self, key: str, default: Any = None) -> str:
+        v = self._get(key, default)
+        if not isinstance(v, str):
+            raise SceneError(f"expected a string, got {_tname(v)}", source=self.source, field=self._f(key))
+        return v
+
+    def num(self, key: str, default: Any = None, *, positive: bool = False) -> float:
+        v = self._get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise SceneError(f"expected a number, got {_tname(v)}", source=self.source, field=self._f(key))
+        if positive and v <= 0:
+            raise SceneError(f"must be positive, got {v}", source=self.source, field=self._f(key))
+        return float(v)
+
+    def int(self, key: str, default: Any = None, *, positive: bool = False) -> int:
+        v = self._get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise SceneError(f"expected an integer, got {_tname(v)}", source=self.source, field=self._f(key))
+        if positive and v <= 0:
+            raise SceneError(f"must be positive, got {v}", source=self.source, field=self._f(key))
+        return v
+
+    def point(self, key: str, default: Any = None) -> tuple[float, float]:
+        v = self._get(key, default)
+        if not (isinstance(v, list) and len(v) == 2 and all(_isnum(c) for c in v)):
+            raise SceneError(f"expected [x, y] in metres, got {v!r}", source=self.source, field=self._f(key))
+        return (float(v[0]), float(v[1]))
+
+    def points(self, key: str, min_points: int) -> np.ndarray:
+        v = self._get(key, _REQUIRED)
+        ok = isinstance(v, list) and all(
+            isinstance(p, list) and len(p) == 2 and all(_isnum(c) for c in p) for p in v)
+        if not ok:
+            raise SceneError("expected a list of [x, y] points", source=self.source, field=self._f(key))
+        if len(v) < min_points:
+            raise SceneError(f"expected at least {min_points} points, got {len(v)}",
+                             source=self.source, field=self._f(key))
+        return np.asarray(v, dtype=float)
+
+    def tables(self, key: str) -> list["_Reader"]:
+        v = self._get(key, [])
+        if not isinstance(v, list):
+            raise SceneError(f"expected an array of tables ([[{self._f(key)}]]), got {_tname(v)}",
+                             source=self.source, field=self._f(key))
+        return [_Reader(item, f"{self._f(key)}[{i}]", self.source) for i, item in enumerate(v)]
+
+    def sub(self, key: str) -> "_Reader":
+        return _Reader(self._get(key, _REQUIRED), self._f(key), self.source)
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.t) - self.used)
+        if unknown:
+            raise SceneError(f"unknown field (expected one of: {', '.join(sorted(self.used))})",
+                             source=self.source, field=self._f(unknown[0]))
+
+
+_REQUIRED = object()
+
+
+def _isnum(v: Any) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def _tname(v: Any) -> str:
+    return {str: "a string", bool: "a boolean", int: "an integer", float: "a number", list: "a list",
+            dict: "a table"}.get(type(v), type(v).__name__) if v is not None else "nothing"
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Load and validate a scene file; raises SceneError naming the file and field on any problem."""
+    p = Path(path)
+    source = str(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise SceneError("file not found", source=source) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SceneError(f"cannot read file ({exc})", source=source) from None
+    return parse_scene(text, source)
+
+
+def parse_scene(text: str, source: str = "<scene>") -> Scene:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"not valid TOML ({exc})", source=source) from None
+    root = _Reader(data, "", source)
+    meta = root.sub("scene")
+    name = meta.str("name", _REQUIRED)
+    version = meta.int("schema_version", _REQUIRED)
+    if version != SCHEMA_VERSION:
+        raise SceneError(f"unsupported schema_version {version} (this parkpilot reads {SCHEMA_VERSION})",
+                         source=source, field="scene.schema_version")
+    description = meta.str("description", "")
+    meta.finish()
+
+    lot = root.sub("lot")
+    boundary = lot.points("boundary", 3)
+    wall_height = lot.num("wall_height", 2.5, positive=True)
+    marking_width = lot.num("marking_width", 0.12, positive=True)
+    rows: list[Row] = []
+    for r in lot.tables("rows"):
+        heading = math.radians(r.num("heading_deg", _REQUIRED))
+        along_deg = r.num("along_deg", math.degrees(heading) + 90.0)
+        markings = r.str("markings", "lines")
+        if markings not in ("lines", "none"):
+            raise SceneError(f"expected 'lines' or 'none', got {markings!r}", source=source,
+                             field=f"{r.path}.markings")
+        rows.append(Row(r.str("name", _REQUIRED), r.point("first_center", _REQUIRED), heading,
+                        math.radians(along_deg), r.int("count", _REQUIRED, positive=True),
+                        r.num("slot_width", _REQUIRED, positive=True),
+                        r.num("slot_length", _REQUIRED, positive=True), markings))
+        r.finish()
+    aisles = []
+    for a in lot.tables("aisles"):
+        aisles.append(Polyline(a.str("name", _REQUIRED), a.points("points", 2),
+                               a.num("width", _REQUIRED, positive=True), "aisle"))
+        a.finish()
+    pillars = []
+    for i, pl in enumerate(lot.tables("pillars")):
+        size = pl.point("size", _REQUIRED)
+        if min(size) <= 0:
+            raise SceneError(f"must be positive, got {list(size)}", source=source, field=f"{pl.path}.size")
+        pillars.append(Pillar(pl.str("name", f"pillar{i}"), pl.point("center", _REQUIRED), size,
+                              math.radians(pl.num("yaw_deg", 0.0)), pl.num("height", 3.0, positive=True)))
+        pl.finish()
+    islands = []
+    for i, isl in enumerate(lot.tables("islands")):
+        islands.append(Island(isl.str("name", f"island{i}"), isl.points("polygon", 3),
+                              isl.num("height", 0.15, positive=True)))
+        isl.finish()
+    entrances = []
+    for e in lot.tables("entrances"):
+        entrances.append(Entrance(e.str("name", _REQUIRED), e.point("position", _REQUIRED),
+                                  e.num("width", _REQUIRED, positive=True), e.str("road", _REQUIRED)))
+        e.finish()
+    lot.finish()
+    roads = []
+    for rd in root.tables("roads"):
+        roads.append(Polyline(rd.str("name", _REQUIRED), rd.points("points", 2),
+                              rd.num("width", _REQUIRED, positive=True), "road"))
+        rd.finish()
+    root.finish()
+
+    slots = []
+    for row in rows:
+        step = np.array([math.cos(row.along), math.sin(row.along)]) * row.slot_width
+        for k in range(row.count):
+            cx, cy = np.asarray(row.first_center) + k * step
+            slots.append(Slot(len(slots), row.name, k, float(cx), float(cy), row.heading,
+                              row.slot_width, row.slot_length))
+    scene = Scene(name, source, text, boundary, wall_height, tuple(rows), tuple(slots), tuple(aisles),
+                  tuple(roads), tuple(pillars), tuple(islands), tuple(entrances), description,
+                  marking_width)
+    validate_geometry(scene)
+    return scene
+
+
+def validate_geometry(scene: Scene) -> None:
+    """Checks beyond the schema: overlaps, containment, entrances on roads, reachability."""
+    src = scene.source
+    for kind, items in (("lot.rows", scene.rows), ("lot.aisles", scene.aisles), ("roads", scene.roads),
+                        ("lot.entrances", scene.entrances), ("lot.pillars", scene.pillars)):
+        seen: set[str] = set()
+        for i, it in enumerate(items):
+            if it.name in seen:
+                raise SceneError(f"duplicate name {it.name!r}", source=src, field=f"{kind}[{i}].name")
+            seen.add(it.name)
+    lot = scene.lot_polygon
+    if not lot.is_valid or lot.area <= 0:
+        raise SceneError("boundary polygon is self-intersecting or has no area", source=src,
+                         field="lot.boundary")
+    if not scene.slots:
+        raise SceneError("a lot needs at least one row of slots", source=src, field="lot.rows")
+    if not scene.aisles:
+        raise SceneError("a lot needs at least one aisle", source=src, field="lot.aisles")
+    if not scene.entrances:
+        raise SceneError("a lot needs at least one entrance", source=src, field="lot.entrances")
+
+    row_index = {r.name: i for i, r in enumerate(scene.rows)}
+    polys = [Polygon(s.corners()) for s in scene.slots]
+    tree = shapely.STRtree(polys)
+    lot_in = lot.buffer(1e-6)
+    for s, poly in zip(scene.slots, polys):
+        f = f"lot.rows[{row_index[s.row]}]"
+        if not lot_in.contains(poly):
+            raise SceneError(f"slot {s.row}{s.index} lies (partly) outside the lot boundary", source=src,
+                             field=f)
+        for j in tree.query(poly):
+            other = scene.slots[int(j)]
+            if other.id != s.id and poly.intersection(polys[int(j)]).area > 1e-6:
+                raise SceneError(f"slot {s.row}{s.index} overlaps slot {other.row}{other.index}",
+                                 source=src, field=f)
+    for i, pl in enumerate(scene.pillars):
+        pp = Polygon(pl.corners())
+        for j in tree.query(pp):
+            if pp.intersection(polys[int(j)]).area > 1e-6:
+                s = scene.slots[int(j)]
+                raise SceneError(f"pillar {pl.name!r} overlaps slot {s.row}{s.index}", source=src,
+                                 field=f"lot.pillars[{i}]")
+        if not lot_in.contains(pp):
+            raise SceneError(f"pillar {pl.name!r} lies outside the lot", source=src, field=f"lot.pillars[{i}]")
+    for i, a in enumerate(scene.aisles):
+        if not lot.buffer(0.5).contains(a.line):
+            raise SceneError(f"aisle {a.name!r} leaves the lot", source=src, field=f"lot.aisles[{i}].points")
+    roads = {r.name: r for r in scene.roads}
+    for i, e in enumerate(scene.entrances):
+        f = f"lot.entrances[{i}]"
+        if e.road not in roads:
+            raise SceneError(f"names road {e.road!r}, which the scene does not define "
+                             f"(roads: {', '.join(roads) or 'none'})", source=src, field=f"{f}.road")
+        road = roads[e.road]
+        if road.line.distance(Point(e.position)) > 0.5 * road.width:
+            raise SceneError(f"entrance {e.name!r} is not on road {e.road!r} "
+                             f"({road.line.distance(Point(e.position)):.1f} m from its centre-line)",
+                             source=src, field=f"{f}.position")
+        if lot.exterior.distance(Point(e.position)) > 0.5:
+            raise SceneError(f"entrance {e.name!r} is not on the lot boundary", source=src,
+                             field=f"{f}.position")
+    graph = scene.graph
+    for s in scene.slots:
+        if graph.slot_access(s) is None:
+            raise SceneError(f"slot {s.row}{s.index} does not open onto any aisle", source=src,
+                             field=f"lot.rows[{row_index[s.row]}]")
+        if not graph.reachable_from_entrance(s):
+            raise SceneError(f"slot {s.row}{s.index} is unreachable: its aisle is not connected to an "
+                             f"entrance", source=src, field=f"lot.rows[{row_index[s.row]}]")
