@@ -1,1 +1,4 @@
-"""parkpilot.vehicle"""
+"""Vehicle port and the real-car (CAN) implementation."""
+from parkpilot.vehicle.port import Vehicle
+
+__all__ = ["Vehicle"]
