@@ -67,10 +67,10 @@ class World:
         self.obstacles: list[Obstacle] = []
         self.space = pymunk.Space()
         self.space.gravity = (0.0, 0.0)
-        self._build_static()
-        self._build_ego()
         for ctype in KIND_NAMES:
             self.space.on_collision(EGO, ctype, begin=self._on_begin)
+        self._build_static()
+        self._build_ego()
 
     # --- construction -------------------------------------------------------------------------------
     def _add_static(self, shape: pymunk.Shape, ctype: int, name: str) -> None:
