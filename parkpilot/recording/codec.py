@@ -1,0 +1,348 @@
+"""Topics, JSON schemas and the JSON encoding of every message a recording holds.
+
+Messages are JSON (what Foxglove renders without plugins) described by JSON Schema. Every message has
+a Foxglove-style `timestamp` {sec, nsec} for the panels and the exact float `t` for our round trip.
+JSON has no inf/nan: a non-finite float is written as null (ultrasonic: null = no echo = inf; elsewhere
+null reads back as nan). Camera frames use Foxglove's own `foxglove.CompressedImage` schema (JPEG,
+base64 `data`), so the Image panel shows them as they are.
+"""
+from __future__ import annotations
+
+import base64
+import binascii
+import json
+import math
+import re
+from typing import Any, Callable
+
+import cv2
+import numpy as np
+
+from parkpilot.recording.records import CompressedFrame, KeyEvent, TickStamp
+from parkpilot.types import (CameraFrame, Command, EgoState, Gear, GearSample, GnssSample, ImuSample,
+                             PedalSample, SteeringSample, UltrasonicSample, VehicleTruth,
+                             WheelSpeedSample)
+
+# --- topics -------------------------------------------------------------------------------------
+
+TICK = "/tick"
+IMU = "/sensors/imu"
+WHEEL_SPEED = "/sensors/wheel_speed"
+STEERING = "/sensors/steering"
+PEDALS = "/sensors/pedals"
+GEAR = "/sensors/gear"
+GNSS = "/sensors/gnss"
+ULTRASONIC = "/sensors/ultrasonic"
+CAMERA_PREFIX = "/camera/"
+EGO = "/estimation/ego_state"
+COMMAND_PREFIX = "/command/"
+FINAL_COMMAND = "/command/final"
+MODE = "/supervisor/mode"
+KEYS = "/input/keys"
+GROUND_TRUTH = "/ground_truth/vehicle"   # simulator truth: labels/metrics only, never a driver input
+
+# SensorBundle list field -> topic
+SENSOR_TOPICS = {"imu": IMU, "wheel_speed": WHEEL_SPEED, "steering": STEERING, "pedals": PEDALS,
+                 "gear": GEAR, "gnss": GNSS, "ultrasonic": ULTRASONIC}
+
+_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+def camera_topic(name: str) -> str:
+    if not _NAME.match(name):
+        raise ValueError(f"camera name {name!r} must be letters, digits, '_' or '-'")
+    return CAMERA_PREFIX + name
+
+
+def command_topic(driver: str) -> str:
+    if not _NAME.match(driver) or driver == "final":
+        raise ValueError(f"driver name {driver!r} must be letters, digits, '_' or '-' and not 'final'")
+    return COMMAND_PREFIX + driver
+
+
+# --- JSON helpers -------------------------------------------------------------------------------
+
+def to_ns(t: float) -> int:
+    if not math.isfinite(t) or t < 0:
+        raise ValueError(f"recording times must be finite and >= 0 s (monotonic clock), got {t!r}")
+    return round(t * 1e9)
+
+
+def stamp(t: float) -> dict[str, int]:
+    ns = to_ns(t)
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _num(x: float) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _f(v: Any, missing: float = math.nan) -> float:
+    return missing if v is None else float(v)
+
+
+def _vec3(v) -> dict[str, float | None]:
+    return {"x": _num(v[0]), "y": _num(v[1]), "z": _num(v[2])}
+
+
+def _unvec3(d: dict) -> tuple[float, float, float]:
+    return (_f(d["x"]), _f(d["y"]), _f(d["z"]))
+
+
+def dumps(payload: dict) -> bytes:
+    # allow_nan=False: a stray inf/nan must fail here, not produce JSON Foxglove cannot parse
+    return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+
+
+# --- images -------------------------------------------------------------------------------------
+
+def encode_jpeg(image: np.ndarray, quality: int) -> bytes:
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim not in (2, 3):
+        raise ValueError("camera image must be a uint8 (H, W, 3) BGR or (H, W) array")
+    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def decode_image(data: bytes, name: str) -> np.ndarray:
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError(f"camera {name!r}: image data does not decode")
+    return image
+
+
+# --- encoders (typed record -> JSON payload) ----------------------------------------------------
+
+def encode_tick(s: TickStamp) -> dict:
+    return {"timestamp": stamp(s.t), "t": s.t, "index": s.index,
+            "bundle_t": None if s.bundle_t is None else float(s.bundle_t)}
+
+
+def encode_imu(s: ImuSample) -> dict:
+    return {"timestamp": stamp(s.t), "t": s.t, "accel": _vec3(s.accel), "gyro": _vec3(s.gyro)}
+
+
+def encode_wheel_speed(s: WheelSpeedSample) -> dict:
+    return {"timestamp": stamp(s.t), "t": s.t, "speed": _num(s.speed)}
+
+
+def encode_steering(s: SteeringSample) -> dict:
+    return {"timestamp": stamp(s.t), "t": s.t, "steering_wheel_angle": _num(s.steering_wheel_angle)}
+
+
+def encode_pedals(s: PedalSample) -> dict:
+    return {"timestamp": stamp(s.t), "t": s.t, "throttle": _num(s.throttle), "brake": _num(s.brake)}
+
+
+def encode_gear(s: GearSample) -> dict:
+    return {"timestamp": stamp(s.t), "t": s.t, "gear": Gear(s.gear).value}
+
+
+def encode_gnss(s: GnssSample) -> dict:
+    return {"timestamp": stamp(s.t), "t": s.t, "x": _num(s.x), "y": _num(s.y), "yaw": _num(s.yaw),
+            "sigma_xy": _num(s.sigma_xy), "sigma_yaw": _num(s.sigma_yaw)}
+
+
+def encode_ultrasonic(s: UltrasonicSample) -> dict:
+    return {"timestamp": stamp(s.t), "t": s.t, "ranges": [_num(r) for r in s.ranges]}
+
+
+def encode_camera(frame: CameraFrame, jpeg: bytes) -> dict:
+    # the four foxglove.CompressedImage fields, plus our exact `t`
+    return {"timestamp": stamp(frame.t), "frame_id": frame.name, "format": "jpeg",
+            "data": base64.b64encode(jpeg).decode("ascii"), "t": frame.t}
+
+
+def encode_ego(e: EgoState) -> dict:
+    # flat row-major: Foxglove's JSON-schema support has no arrays of arrays
+    cov = np.atleast_2d(np.asarray(e.cov, float)) if e.cov is not None else np.zeros((0, 0))
+    return {"timestamp": stamp(e.t), "t": e.t, "x": _num(e.x), "y": _num(e.y), "yaw": _num(e.yaw),
+            "v": _num(e.v), "yaw_rate": _num(e.yaw_rate), "accel": _num(e.accel),
+            "steering_wheel_angle": _num(e.steering_wheel_angle), "wheel_angle": _num(e.wheel_angle),
+            "throttle": _num(e.throttle), "brake": _num(e.brake), "gear": Gear(e.gear).value,
+            "cov": [_num(v) for v in cov.ravel()], "cov_shape": list(cov.shape) if e.cov is not None
+            else [], "cov_labels": [str(s) for s in e.cov_labels]}
+
+
+def encode_command(c: Command, t: float) -> dict:
+    return {"timestamp": stamp(t), "t": t, "steering_wheel_angle": _num(c.steering_wheel_angle),
+            "throttle": _num(c.throttle), "brake": _num(c.brake), "gear": Gear(c.gear).value}
+
+
+def encode_mode(mode: str, t: float) -> dict:
+    return {"timestamp": stamp(t), "t": t, "mode": str(mode)}
+
+
+def encode_key(k: KeyEvent) -> dict:
+    return {"timestamp": stamp(k.t), "t": k.t, "key": str(k.key), "down": bool(k.down)}
+
+
+def encode_truth(v: VehicleTruth) -> dict:
+    return {"timestamp": stamp(v.t), "t": v.t, "x": _num(v.x), "y": _num(v.y), "yaw": _num(v.yaw),
+            "v": _num(v.v), "yaw_rate": _num(v.yaw_rate), "accel": _num(v.accel),
+            "wheel_angle": _num(v.wheel_angle), "steering_wheel_angle": _num(v.steering_wheel_angle),
+            "throttle": _num(v.throttle), "brake": _num(v.brake), "gear": Gear(v.gear).value}
+
+
+# --- decoders (JSON payload -> typed record) ----------------------------------------------------
+
+def _decode_camera(d: dict, decode_images: bool):
+    data = base64.b64decode(d["data"], validate=True)
+    frame = CompressedFrame(float(d["t"]), str(d["frame_id"]), str(d["format"]), data)
+    return frame.decode() if decode_images else frame
+
+
+def _decode_ego(d: dict) -> EgoState:
+    shape = d["cov_shape"]
+    cov = np.array([_f(v) for v in d["cov"]], float).reshape(shape) if shape else None
+    return EgoState(t=float(d["t"]), x=_f(d["x"]), y=_f(d["y"]), yaw=_f(d["yaw"]), v=_f(d["v"]),
+                    yaw_rate=_f(d["yaw_rate"]), accel=_f(d["accel"]),
+                    steering_wheel_angle=_f(d["steering_wheel_angle"]), wheel_angle=_f(d["wheel_angle"]),
+                    throttle=_f(d["throttle"]), brake=_f(d["brake"]), gear=Gear(d["gear"]), cov=cov,
+                    cov_labels=tuple(str(s) for s in d["cov_labels"]))
+
+
+_DECODERS: dict[str, Callable[[dict], Any]] = {
+    "parkpilot.Tick": lambda d: TickStamp(float(d["t"]), int(d["index"]),
+                                          None if d["bundle_t"] is None else float(d["bundle_t"])),
+    "parkpilot.ImuSample": lambda d: ImuSample(float(d["t"]), _unvec3(d["accel"]), _unvec3(d["gyro"])),
+    "parkpilot.WheelSpeedSample": lambda d: WheelSpeedSample(float(d["t"]), _f(d["speed"])),
+    "parkpilot.SteeringSample": lambda d: SteeringSample(float(d["t"]), _f(d["steering_wheel_angle"])),
+    "parkpilot.PedalSample": lambda d: PedalSample(float(d["t"]), _f(d["throttle"]), _f(d["brake"])),
+    "parkpilot.GearSample": lambda d: GearSample(float(d["t"]), Gear(d["gear"])),
+    "parkpilot.GnssSample": lambda d: GnssSample(float(d["t"]), _f(d["x"]), _f(d["y"]), _f(d["yaw"]),
+                                                 _f(d["sigma_xy"]), _f(d["sigma_yaw"])),
+    "parkpilot.UltrasonicSample": lambda d: UltrasonicSample(
+        float(d["t"]), tuple(_f(r, missing=math.inf) for r in d["ranges"])),
+    "parkpilot.EgoState": _decode_ego,
+    "parkpilot.Command": lambda d: Command(_f(d["steering_wheel_angle"]), _f(d["throttle"]),
+                                           _f(d["brake"]), Gear(d["gear"])),
+    "parkpilot.SupervisorMode": lambda d: str(d["mode"]),
+    "parkpilot.KeyEvent": lambda d: KeyEvent(float(d["t"]), str(d["key"]), bool(d["down"])),
+    "parkpilot.VehicleTruth": lambda d: VehicleTruth(
+        float(d["t"]), _f(d["x"]), _f(d["y"]), _f(d["yaw"]), _f(d["v"]), _f(d["yaw_rate"]),
+        _f(d["accel"]), _f(d["wheel_angle"]), _f(d["steering_wheel_angle"]), _f(d["throttle"]),
+        _f(d["brake"]), Gear(d["gear"])),
+}
+IMAGE_SCHEMA = "foxglove.CompressedImage"
+
+
+def decode(schema_name: str, data: bytes, *, decode_images: bool = True) -> tuple[float, Any]:
+    """(t, typed record) for one message. Raises ValueError/KeyError/TypeError on a malformed payload
+    and LookupError on a schema this version does not know (callers turn both into RecordingError)."""
+    payload = json.loads(data)
+    if not isinstance(payload, dict):
+        raise ValueError("message is not a JSON object")
+    if schema_name == IMAGE_SCHEMA:
+        return float(payload["t"]), _decode_camera(payload, decode_images)
+    try:
+        decoder = _DECODERS[schema_name]
+    except KeyError:
+        raise LookupError(schema_name) from None
+    return float(payload["t"]), decoder(payload)
+
+
+def known_schema(name: str) -> bool:
+    return name == IMAGE_SCHEMA or name in _DECODERS
+
+
+# --- JSON Schemas (what Foxglove uses to show fields, and documentation of the payloads) ---------
+
+_TIME = {"type": "object", "title": "time", "description": "Foxglove timestamp of the record",
+         "properties": {"sec": {"type": "integer", "minimum": 0},
+                        "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}}}
+_T = {"type": "number", "description": "time of validity, monotonic seconds (exact float)"}
+# Foxglove's JSON-schema reader takes one "type" string per field and no nested arrays; nullable
+# numbers are declared "number" (a null value is still valid JSON and reads as missing)
+_NUM = {"type": "number", "description": "null where the value was not finite"}
+_VEC3 = {"type": "object", "properties": {k: _NUM for k in "xyz"}}
+_GEAR = {"type": "string", "enum": [g.value for g in Gear]}
+
+
+def _obj(name: str, description: str, **props: Any) -> dict:
+    props = {"timestamp": _TIME, "t": _T, **props}
+    return {"title": name, "description": description, "type": "object", "properties": props,
+            "required": list(props)}
+
+
+_SCHEMAS: dict[str, dict] = {
+    "parkpilot.Tick": _obj("parkpilot.Tick", "Written last in each tick; commits the tick's messages.",
+                           index={"type": "integer", "minimum": 0},
+                           bundle_t={"type": "number",
+                                     "description": "SensorBundle.t; null: no bundle this tick"}),
+    "parkpilot.ImuSample": _obj("parkpilot.ImuSample", "IMU: specific force (m/s^2) and angular rate "
+                                "(rad/s) in the ego frame", accel=_VEC3, gyro=_VEC3),
+    "parkpilot.WheelSpeedSample": _obj("parkpilot.WheelSpeedSample", "Signed wheel speed, m/s",
+                                       speed=_NUM),
+    "parkpilot.SteeringSample": _obj("parkpilot.SteeringSample", "Steering-wheel angle, rad (+ left)",
+                                     steering_wheel_angle=_NUM),
+    "parkpilot.PedalSample": _obj("parkpilot.PedalSample", "Pedal positions in [0, 1]",
+                                  throttle=_NUM, brake=_NUM),
+    "parkpilot.GearSample": _obj("parkpilot.GearSample", "Engaged gear", gear=_GEAR),
+    "parkpilot.GnssSample": _obj("parkpilot.GnssSample", "GNSS/INS pose of the rear-axle centre, world "
+                                 "frame (m, rad) with 1-sigma accuracy", x=_NUM, y=_NUM, yaw=_NUM,
+                                 sigma_xy=_NUM, sigma_yaw=_NUM),
+    "parkpilot.UltrasonicSample": _obj("parkpilot.UltrasonicSample", "Ultrasonic ranges, m",
+                                       ranges={"type": "array", "items": {
+                                           "type": "number",
+                                           "description": "null = no echo (infinite range)"}}),
+    "parkpilot.EgoState": _obj("parkpilot.EgoState", "EKF estimate the drivers act on",
+                               x=_NUM, y=_NUM, yaw=_NUM, v=_NUM, yaw_rate=_NUM, accel=_NUM,
+                               steering_wheel_angle=_NUM, wheel_angle=_NUM, throttle=_NUM, brake=_NUM,
+                               gear=_GEAR,
+                               cov={"type": "array", "items": _NUM,
+                                    "description": "state covariance, flattened row-major; rows and "
+                                                   "columns in cov_labels order"},
+                               cov_shape={"type": "array", "items": {"type": "integer"},
+                                          "description": "[n, n]; [] when the estimate had no "
+                                                         "covariance"},
+                               cov_labels={"type": "array", "items": {"type": "string"}}),
+    "parkpilot.Command": _obj("parkpilot.Command", "A driver's command; t is the tick time",
+                              steering_wheel_angle=_NUM, throttle=_NUM, brake=_NUM, gear=_GEAR),
+    "parkpilot.SupervisorMode": _obj("parkpilot.SupervisorMode", "Supervisor mode this tick",
+                                     mode={"type": "string"}),
+    "parkpilot.KeyEvent": _obj("parkpilot.KeyEvent", "Key press/release (pygame key name)",
+                               key={"type": "string"}, down={"type": "boolean"}),
+    "parkpilot.VehicleTruth": _obj("parkpilot.VehicleTruth", "SIMULATOR GROUND TRUTH: for labels, "
+                                   "metrics and tests only; no driver sees it",
+                                   x=_NUM, y=_NUM, yaw=_NUM, v=_NUM, yaw_rate=_NUM, accel=_NUM,
+                                   wheel_angle=_NUM, steering_wheel_angle=_NUM, throttle=_NUM,
+                                   brake=_NUM, gear=_GEAR),
+    IMAGE_SCHEMA: {
+        "title": IMAGE_SCHEMA, "description": "A compressed image", "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "frame_id": {"type": "string", "description": "camera name"},
+            "data": {"type": "string", "contentEncoding": "base64", "description": "JPEG bytes"},
+            "format": {"type": "string", "description": "image format: jpeg"},
+            "t": _T,
+        },
+    },
+}
+
+
+def schema_bytes(name: str) -> bytes:
+    return json.dumps(_SCHEMAS[name], separators=(",", ":")).encode()
+
+
+def schema_for_topic(topic: str) -> str:
+    """Schema name of a topic: fixed topics by name, camera and command topics by prefix."""
+    fixed = {TICK: "parkpilot.Tick", IMU: "parkpilot.ImuSample", WHEEL_SPEED: "parkpilot.WheelSpeedSample",
+             STEERING: "parkpilot.SteeringSample", PEDALS: "parkpilot.PedalSample",
+             GEAR: "parkpilot.GearSample", GNSS: "parkpilot.GnssSample",
+             ULTRASONIC: "parkpilot.UltrasonicSample", EGO: "parkpilot.EgoState",
+             MODE: "parkpilot.SupervisorMode", KEYS: "parkpilot.KeyEvent",
+             GROUND_TRUTH: "parkpilot.VehicleTruth"}
+    if topic in fixed:
+        return fixed[topic]
+    if topic.startswith(CAMERA_PREFIX):
+        return IMAGE_SCHEMA
+    if topic.startswith(COMMAND_PREFIX):
+        return "parkpilot.Command"
+    raise KeyError(topic)
+
+
+# binascii.Error is a ValueError; listed so readers know base64 failures land there too
+PAYLOAD_ERRORS = (ValueError, KeyError, TypeError, LookupError, binascii.Error)

@@ -1,0 +1,63 @@
+"""inspect_file(): what is in a recording, at a glance: duration, frames, rates and the largest gap
+per topic, outcome, size, and a metadata summary. Reads message headers only (no JSON or JPEG
+decoding), so it is fast even on long episodes."""
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+from parkpilot.recording import codec
+from parkpilot.recording.reader import EpisodeReader
+
+
+def inspect_file(path: str | Path) -> dict:
+    reader = EpisodeReader(path)
+    times: dict[str, list[int]] = defaultdict(list)     # topic -> log times, ns, file order
+    for _schema, channel, message in reader.raw_messages():
+        times[channel.topic].append(message.log_time)
+
+    frames, rates, gaps = {}, {}, {}
+    for topic in sorted(times):
+        ts = sorted(times[topic])
+        frames[topic] = len(ts)
+        span = (ts[-1] - ts[0]) / 1e9
+        rates[topic] = round((len(ts) - 1) / span, 3) if len(ts) > 1 and span > 0 else None
+        gaps[topic] = round(max(b - a for a, b in zip(ts, ts[1:])) / 1e9, 6) if len(ts) > 1 else None
+
+    ticks = sorted(times.get(codec.TICK, []))
+    all_times = [t for ts in times.values() for t in (min(ts), max(ts))]
+    if ticks:
+        start, end = ticks[0] / 1e9, ticks[-1] / 1e9
+    elif all_times:
+        start, end = min(all_times) / 1e9, max(all_times) / 1e9
+    else:
+        start = end = None
+    meta = reader.metadata
+    return {
+        "path": str(reader.path),
+        "bytes": reader.layout.size,
+        "schema_version": meta.schema_version,
+        "duration_s": round(end - start, 6) if start is not None else 0.0,
+        "start_t": start,
+        "end_t": end,
+        "ticks": len(ticks),
+        "messages": sum(frames.values()),
+        "frames": frames,
+        "rates": rates,
+        "gaps": gaps,
+        "outcome": reader.outcome,
+        "recovery": reader.recovery,
+        "metadata": {
+            "scene_name": meta.scene_name,
+            "scene_sha256": meta.scene_sha256,
+            "seed": meta.seed,
+            "driver": meta.driver,
+            "episode_range": meta.episode_range,
+            "target_slot": meta.target_slot,
+            "cameras": [c.get("name", "?") for c in meta.cameras if isinstance(c, dict)],
+            "start_time": meta.start_time,
+            "end_time": meta.end_time,
+            "parkpilot_version": meta.parkpilot_version,
+            "extra": meta.extra,
+        },
+    }
