@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 from parkpilot.episode import Episode
 from parkpilot.scene import Scene
 from parkpilot.sim.world import Collision, SimConfig, World
-from parkpilot.types import CameraCalibration, Command, Gear, SensorBundle, VehicleParams, VehicleTruth
+from parkpilot.types import (CameraCalibration, CameraFrame, Command, Gear, SensorBundle, VehicleParams,
+                             VehicleTruth)
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,6 @@ class SimVehicle:
             if self.renderer is not None and self.world.steps % self._camera_every == 0:
                 t = self.world.t
                 for name, img in self.renderer.render(self.world.truth().pose).items():
-                    from parkpilot.types import CameraFrame
                     bundle.cameras[name] = CameraFrame(t, name, img)
         bundle.t = self.world.t
         return bundle
