@@ -1,0 +1,435 @@
+"""DriveSession: the episodes of one `parkpilot drive` run, without any pygame.
+
+Each episode: sample it from the scene and a seed, build the simulated car, the EKF and the drive loop,
+and start recording at once (no key press needed). The window calls `tick()` at the control rate and
+`save_and_next()`, `discard_and_restart()` or `close()` when the person asks. An episode ends by itself
+on a collision or when the judge's time-out passes; the person then saves or discards it.
+
+Never lose work: every finished episode is written by EpisodeWriter.finish() (fsync + atomic rename);
+an episode in progress lives in NAME.mcap.partial, flushed every half second, which `parkpilot
+recordings recover` turns back into a recording after a crash. Errors while saving are reported (the
+.partial stays) and never end the session.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import secrets
+from collections import deque
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+
+from parkpilot.episode import Episode, EpisodeConfig, sample_episode
+from parkpilot.errors import RecordingError
+from parkpilot.evaluation.outcome import JudgeConfig, Judgement, Outcome, judge, slot_errors
+from parkpilot.geometry import Pose2
+from parkpilot.loop import DriveLoop, Tick
+from parkpilot.scene import DEFAULT_SCENE, Scene, load_scene
+from parkpilot.types import Gear, VehicleParams
+
+KEYBOARD_MODE = "manual"
+
+
+@dataclass(frozen=True)
+class DriveOptions:
+    """Everything `parkpilot drive` lets a person choose."""
+
+    scene: str = str(DEFAULT_SCENE)
+    seed: int | None = None              # first episode's seed (episode k uses seed + k); None: random
+    range: str = "short"                 # EpisodeConfig.distance_class
+    out: str = "recordings"
+    record: bool = True
+    keep_only_accepted: bool = False     # only keep episodes that meet the acceptance bound
+    min_save_s: float = 1.0              # shorter episodes are not worth a file ("N" twice quickly)
+    jpeg_quality: int = 90               # camera frames in the recording
+    render_cameras: bool = True
+    episode_config: EpisodeConfig | None = None   # overrides `range` when given (tests)
+    judge: JudgeConfig = field(default_factory=JudgeConfig)
+    end_on_timeout: bool = True          # the judge's time-out ends the episode like a collision
+
+
+def _pdc_groups(vehicle) -> list[str] | None:
+    """front / rear / side for each ultrasonic sensor, from the mount names (sim) if available."""
+    try:
+        mounts = vehicle.sensors.config.ultrasonic.mounts
+    except AttributeError:
+        return None
+    out = []
+    for m in mounts:
+        name = getattr(m, "name", "")
+        out.append("front" if name.startswith("front") else "rear" if name.startswith("rear") else "side")
+    return out
+
+
+class WarmupEstimator:
+    """Wraps an estimator that returns None until it is initialised (the EKF waits for its first GNSS
+    fix): until then it hands the loop an EgoState with an unknown (NaN) pose and the measured speed and
+    gear, so the driver and the command limits always get a state. Never uses ground truth."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self._raw = SensorPassThrough()
+
+    def process(self, bundle):
+        raw = self._raw.process(bundle)
+        ego = self.inner.process(bundle)
+        if ego is not None:
+            return ego
+        nan = math.nan
+        return dataclasses.replace(raw, x=nan, y=nan, yaw=nan)
+
+
+class SensorPassThrough:
+    """Stand-in estimator (latest raw measurements, no filtering) for when no EKF is available. Never
+    uses ground truth."""
+
+    def __init__(self):
+        self.x = self.y = self.yaw = self.v = self.sw = self.th = self.br = 0.0
+        self.gear = Gear.P
+
+    def process(self, bundle):
+        from parkpilot.types import EgoState
+        if bundle.gnss:
+            g = bundle.gnss[-1]
+            self.x, self.y, self.yaw = g.x, g.y, g.yaw
+        if bundle.wheel_speed:
+            self.v = bundle.wheel_speed[-1].speed
+        if bundle.steering:
+            self.sw = bundle.steering[-1].steering_wheel_angle
+        if bundle.pedals:
+            self.th, self.br = bundle.pedals[-1].throttle, bundle.pedals[-1].brake
+        if bundle.gear:
+            self.gear = bundle.gear[-1].gear
+        return EgoState(bundle.t, self.x, self.y, self.yaw, self.v, steering_wheel_angle=self.sw,
+                        throttle=self.th, brake=self.br, gear=self.gear)
+
+
+@dataclass(frozen=True)
+class SaveResult:
+    saved: bool
+    path: Path | None
+    message: str
+    judgement: Judgement | None = None
+    error: bool = False
+
+
+class DriveSession:
+    """State machine of one episode at a time: "driving" -> ("ended") -> saved / discarded -> next."""
+
+    def __init__(self, options: DriveOptions = DriveOptions(), *, params: VehicleParams | None = None,
+                 keyboard_config=None, vehicle_config=None, estimator_factory=None):
+        from parkpilot.drivers.keyboard import KeyboardConfig, KeyboardDriver
+
+        self.options = options
+        self.params = params or VehicleParams()
+        self.scene: Scene = load_scene(options.scene)
+        self.base_seed = options.seed if options.seed is not None else secrets.randbelow(2**31)
+        self.driver = KeyboardDriver(self.params, keyboard_config or KeyboardConfig())
+        self._vehicle_config = vehicle_config
+        self._estimator_factory = estimator_factory
+        self.out_dir = Path(options.out)
+        self.index = -1                      # episode number within this session (0-based)
+        self.saved: list[Path] = []
+        self.messages: deque[tuple[str, str]] = deque(maxlen=32)   # (level, text) for the HUD
+        self.writer = None
+        self.record_error: str | None = None
+        self.start_episode()
+
+    # --- building an episode ----------------------------------------------------------------------
+    def episode_config(self) -> EpisodeConfig:
+        if self.options.episode_config is not None:
+            return self.options.episode_config
+        return EpisodeConfig(distance_class=self.options.range)
+
+    def _make_vehicle(self, episode: Episode):
+        from parkpilot.sim.vehicle import SimVehicle, SimVehicleConfig
+        cfg = self._vehicle_config or SimVehicleConfig(render_cameras=self.options.render_cameras)
+        return SimVehicle(self.scene, episode, self.params, cfg)
+
+    def _make_estimator(self):
+        if self._estimator_factory is not None:
+            return self._estimator_factory(self.params)
+        try:
+            from parkpilot.estimation import Ekf, EkfConfig
+        except ImportError:                  # estimation package without its EKF yet
+            self.say("warn", "EKF unavailable: HUD shows raw sensor values")
+            return SensorPassThrough()
+        return WarmupEstimator(Ekf(self.params, EkfConfig()))
+
+    def start_episode(self) -> None:
+        old = getattr(self, "vehicle", None)
+        if old is not None:
+            old.close()
+        self.index += 1
+        self.seed = self.base_seed + self.index
+        self.episode = sample_episode(self.scene, self.seed, self.episode_config(), self.params)
+        self.vehicle = self._make_vehicle(self.episode)
+        self.estimator = self._make_estimator()
+        self.driver.reset()
+        self.state = "driving"               # driving | ended | closed
+        self.end_reason: str | None = None   # collision | timeout
+        self.collision = None
+        self.last: Tick | None = None
+        self.trail: list[tuple[float, float]] = [(self.episode.start.x, self.episode.start.y)]
+        self.distance_m = 0.0
+        self.ticks = 0
+        self.judgement: Judgement = self._judge()
+        self.ultrasonic: tuple[float, ...] = ()   # latest park-distance ranges, m (inf: no echo)
+        self._pdc_groups = _pdc_groups(self.vehicle)
+        self.cameras: dict[str, Any] = {}    # latest frame per camera
+        self.camera_seq = 0                  # bumps when a new camera set arrives
+        self._pending_keys: list = []
+        self.writer = self._open_writer()
+        self.loop = DriveLoop(self.vehicle, self.estimator, self.driver, recorder=self.writer,
+                              mode=KEYBOARD_MODE, goal=self.episode.target)
+
+    def _episode_path(self) -> Path:
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        base = f"{self.scene.name}_{stamp}_seed{self.seed}_ep{self.index + 1:03d}"
+        path = self.out_dir / f"{base}.mcap"
+        k = 1
+        while path.exists() or path.with_name(path.name + ".partial").exists():
+            k += 1
+            path = self.out_dir / f"{base}_{k}.mcap"
+        return path
+
+    def metadata(self):
+        from parkpilot.recording.metadata import EpisodeMetadata
+        from parkpilot.config import to_dict
+        target = self.episode.target
+        cams = [c.to_dict() for c in getattr(self.vehicle, "cameras", [])]
+        vcfg = getattr(self.vehicle, "config", None)
+        extra = {"episode_config": to_dict(self.episode.config), "episode": self.episode.to_dict(),
+                 "session_episode": self.index + 1, "base_seed": self.base_seed,
+                 "keyboard_config": to_dict(self.driver.config)}
+        if vcfg is not None and dataclasses.is_dataclass(vcfg):
+            extra["sim_vehicle_config"] = to_dict(vcfg)
+        return EpisodeMetadata(scene_text=self.scene.text, scene_sha256=self.scene.sha256,
+                               scene_name=self.scene.name, seed=self.seed, vehicle=self.params.to_dict(),
+                               cameras=cams, target_slot=dataclasses.asdict(target), driver=self.driver.name,
+                               episode_range=self.episode.distance_class, extra=extra)
+
+    def _open_writer(self):
+        if not self.options.record:
+            return None
+        from parkpilot.recording.writer import EpisodeWriter
+        try:
+            writer = EpisodeWriter(self._episode_path(), self.metadata(), jpeg_quality=self.options.jpeg_quality)
+        except (RecordingError, OSError) as exc:
+            self.record_error = str(exc)
+            self.say("error", f"NOT RECORDING: {exc}")
+            return None
+        self.record_error = None
+        return writer
+
+    # --- HUD messages -----------------------------------------------------------------------------
+    def say(self, level: str, text: str) -> None:
+        self.messages.append((level, text))
+
+    def pop_messages(self) -> list[tuple[str, str]]:
+        out = list(self.messages) + [("info", m) for m in self.driver.pop_messages()]
+        self.messages.clear()
+        return out
+
+    # --- running ----------------------------------------------------------------------------------
+    @property
+    def recording(self) -> bool:
+        return self.writer is not None and self.state == "driving"
+
+    @property
+    def t(self) -> float:
+        """Episode time (simulated seconds since the start)."""
+        return self.vehicle.t
+
+    def key(self, key: str, down: bool) -> bool:
+        """A driving key went down/up. Returns whether the driver uses it. It is recorded with the next
+        tick (timestamped with the simulation time at which it was seen)."""
+        if self.state == "closed":
+            return False
+        used = self.driver.key_down(key) if down else self.driver.key_up(key)
+        if used and self.state == "driving":
+            from parkpilot.recording.records import KeyEvent
+            self._pending_keys.append(KeyEvent(float(self.vehicle.t), key, bool(down)))
+        return used
+
+    def release_all_keys(self) -> None:
+        from parkpilot.recording.records import KeyEvent
+        for key in self.driver.held_keys:
+            if self.state == "driving":
+                self._pending_keys.append(KeyEvent(float(self.vehicle.t), key, False))
+        self.driver.release_all()
+
+    def tick(self) -> Tick | None:
+        """One control period. No-op unless driving."""
+        if self.state != "driving":
+            return None
+        keys, self._pending_keys = self._pending_keys, []
+        try:
+            tick = self.loop.step(keys)
+        except RecordingError as exc:
+            # the disk went away mid-episode: keep driving, keep the .partial, say so loudly
+            self.say("error", f"RECORDING STOPPED: {exc}")
+            self._drop_writer(close=True)
+            return None
+        self.last = tick
+        self.ticks += 1
+        truth = tick.truth
+        pose = truth.pose if truth is not None else tick.ego.pose
+        lx, ly = self.trail[-1]
+        step = math.hypot(pose.x - lx, pose.y - ly)
+        if step > 0.05:
+            self.distance_m += step
+            self.trail.append((pose.x, pose.y))
+        if tick.bundle.ultrasonic:
+            self.ultrasonic = tuple(tick.bundle.ultrasonic[-1].ranges)
+        if tick.bundle.cameras:
+            self.cameras.update({n: f.image for n, f in tick.bundle.cameras.items()})
+            self.camera_seq += 1
+        if tick.collisions and self.collision is None:
+            self.collision = tick.collisions[0]
+        self.judgement = self._judge()
+        if self.judgement.outcome is Outcome.COLLISION:
+            self._end("collision", f"COLLISION with {self.collision.name} - "
+                                   "Enter/N saves, R discards")
+        elif (self.judgement.outcome is Outcome.TIMEOUT or self.t >= self.options.judge.timeout_s) \
+                and self.options.end_on_timeout:
+            self._end("timeout", f"TIME-OUT after {self.options.judge.timeout_s:.0f} s - "
+                                 "Enter/N saves, R discards")
+        return tick
+
+    def _end(self, reason: str, text: str) -> None:
+        self.state = "ended"
+        self.end_reason = reason
+        self.driver.release_all()
+        self.say("warn", text)
+
+    # --- judging ----------------------------------------------------------------------------------
+    def pose(self) -> Pose2:
+        """The car's pose for display and metrics: ground truth in the simulator."""
+        if hasattr(self.vehicle, "truth"):
+            return self.vehicle.truth().pose
+        return self.last.ego.pose if self.last is not None else self.episode.start
+
+    def stopped(self) -> bool:
+        if hasattr(self.vehicle, "truth"):
+            return abs(self.vehicle.truth().v) < 0.05
+        return self.last is None or abs(self.last.ego.v) < 0.05
+
+    def _judge(self, ended: bool = False) -> Judgement:
+        coll = None
+        if self.collision is not None:
+            coll = f"{self.collision.kind}: {self.collision.name} at t={self.collision.t:.2f} s"
+        return judge(self.scene, self.episode.target, self.pose(), self.params, t=self.t,
+                     stopped=self.stopped() and self.ticks > 0, collision=coll, ended=ended,
+                     config=self.options.judge)
+
+    def park_distances(self) -> dict[str, float]:
+        """Nearest ultrasonic echo per group (front / rear / side), m; inf where nothing is in range."""
+        r = self.ultrasonic
+        if not r:
+            return {}
+        groups = self._pdc_groups if self._pdc_groups and len(self._pdc_groups) == len(r) else ["all"] * len(r)
+        out: dict[str, float] = {}
+        for g, d in zip(groups, r):
+            out[g] = min(out.get(g, math.inf), d)
+        return out
+
+    def errors(self) -> tuple[float, float]:
+        """(distance m, heading error deg) of the car's centre to the target slot."""
+        return slot_errors(self.episode.target, self.pose(), self.params)
+
+    # --- ending an episode -------------------------------------------------------------------------
+    def can_save(self) -> bool:
+        """Worth a file: long enough, and the car moved (an untouched episode holds no work)."""
+        return self.ticks > 0 and self.t >= self.options.min_save_s and self.distance_m >= 0.05
+
+    def _why_not(self) -> str:
+        if self.distance_m < 0.05:
+            return "the car has not moved"
+        return f"only {self.t:.1f} s driven"
+
+    def outcome(self, ended_by: str) -> tuple[Judgement, dict]:
+        j = self._judge(ended=True)
+        d = j.to_dict()
+        d.update({"ended_by": ended_by, "end_reason": self.end_reason, "driver": self.driver.name,
+                  "episode_s": self.t, "ticks": self.ticks, "distance_driven_m": round(self.distance_m, 3),
+                  "seed": self.seed, "target_slot": self.episode.target.id,
+                  "collision": None if self.collision is None else dataclasses.asdict(self.collision),
+                  "accept_bound": {"position_m": self.options.judge.accept_position_m,
+                                   "heading_deg": self.options.judge.accept_heading_deg}})
+        return j, d
+
+    def save(self, ended_by: str = "user") -> SaveResult:
+        """Save the current episode (judged now). Does not start the next one."""
+        if self.state == "closed":
+            return SaveResult(False, None, "session closed")
+        j, outcome = self.outcome(ended_by)
+        if self.writer is None:
+            msg = "not recording: nothing saved" if not self.options.record else \
+                f"not saved (recording failed earlier: {self.record_error})"
+            return SaveResult(False, None, msg, j, error=self.options.record)
+        if not self.can_save():
+            self._drop_writer(close=False)
+            return SaveResult(False, None, f"episode {self.index + 1} not saved ({self._why_not()})", j)
+        if self.options.keep_only_accepted and not j.accepted:
+            self._drop_writer(close=False)
+            return SaveResult(False, None, f"not accepted ({j.outcome.value}, {j.position_error_m:.2f} m, "
+                                           f"{j.heading_error_deg:.1f} deg): discarded", j)
+        writer, self.writer = self.writer, None
+        try:
+            path = writer.finish(outcome)
+        except (RecordingError, OSError) as exc:
+            return SaveResult(False, None, f"SAVE FAILED: {exc}", j, error=True)
+        self.saved.append(path)
+        return SaveResult(True, path, f"saved episode {self.index + 1}: {path.name} ({j.outcome.value})", j)
+
+    def _drop_writer(self, close: bool) -> None:
+        writer, self.writer = self.writer, None
+        if writer is None:
+            return
+        try:
+            writer.close() if close else writer.discard()
+        except (RecordingError, OSError, RuntimeError) as exc:
+            self.say("error", f"could not remove the partial file: {exc}")
+
+    def save_and_next(self) -> SaveResult:
+        if self.ticks == 0 or not self.can_save():
+            r = SaveResult(False, None, f"nothing to save yet ({self._why_not()})")
+            self.say("info", r.message)
+            if self.state == "ended":            # nothing worth keeping, but the episode is over
+                self._drop_writer(close=False)
+                self.start_episode()
+            return r
+        r = self.save("user")
+        self.say("error" if r.error else ("ok" if r.saved else "warn"), r.message)
+        self.start_episode()
+        return r
+
+    def discard_and_restart(self) -> None:
+        self._drop_writer(close=False)
+        self.say("warn", f"episode {self.index + 1} discarded")
+        self.start_episode()
+
+    def close(self, save: bool = True) -> SaveResult | None:
+        """End the session: save the current episode (if worth saving) or leave nothing behind."""
+        if self.state == "closed":
+            return None
+        r = None
+        if save and self.writer is not None and self.can_save():
+            r = self.save("quit")
+            self.say("error" if r.error else "ok", r.message)
+        else:
+            if self.writer is not None:
+                self.say("info", f"episode {self.index + 1} not saved ({self._why_not()})")
+            self._drop_writer(close=False)
+        self.state = "closed"
+        self.vehicle.close()
+        return r
+
+    def abort(self) -> None:
+        """After an unexpected error: keep the .partial on disk (recoverable), close everything."""
+        self._drop_writer(close=True)
+        self.state = "closed"

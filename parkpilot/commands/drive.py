@@ -1,0 +1,71 @@
+"""`parkpilot drive`: drive the simulated car with the keyboard and record each episode (docs/driving.md)."""
+from __future__ import annotations
+
+import argparse
+import json
+
+from parkpilot.scene import DEFAULT_SCENE
+
+
+def register(sub) -> None:
+    p = sub.add_parser("drive", help="drive the simulated car with the keyboard, recording demonstrations",
+                       description="Open a window with the top-down view, the four cameras and a HUD. "
+                                   "Each episode is recorded from its start; Enter/N saves it and starts "
+                                   "the next, R discards it, Esc/Q saves and quits, H shows the keys.")
+    p.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene file (default: scenes/default.toml)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of the first episode (episode k uses seed+k); default: random")
+    p.add_argument("--range", choices=("short", "long"), default="short",
+                   help="start distance class: short (<= 20 m of driving) or long (50-300 m)")
+    p.add_argument("--out", default="recordings", help="folder for the recordings (default: recordings/)")
+    p.add_argument("--no-record", action="store_true", help="drive without recording")
+    p.add_argument("--keep-only-accepted", action="store_true",
+                   help="keep only episodes that meet the acceptance bound (0.3 m / 1 deg)")
+    p.add_argument("--jpeg-quality", type=int, default=90, help="camera JPEG quality in the recording")
+    p.add_argument("--north-up", action="store_true", help="north-up view instead of heading-up (V toggles)")
+    p.add_argument("--size", default="1280x720", help="window size WxH (default 1280x720)")
+    p.add_argument("--fps-cap", type=int, default=60, help="frame limiter, 0 for none (default 60)")
+    p.add_argument("--max-frames", type=int, default=None, help="stop (saving) after N frames (tests, benchmarks)")
+    p.add_argument("--headless", action="store_true", help="no window (SDL dummy video driver)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="advance a fixed 2 ticks per frame instead of following wall time (deterministic)")
+    p.add_argument("--screenshot", default=None, help="save the last frame as a PNG")
+    p.add_argument("--json", action="store_true", help="print a JSON summary at the end")
+    p.set_defaults(func=run)
+
+
+def _size(text: str) -> tuple[int, int]:
+    from parkpilot.errors import ConfigError
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"expected WxH, e.g. 1280x720, got {text!r}", field="--size") from None
+    if w < 960 or h < 600:
+        raise ConfigError(f"window must be at least 960x600, got {text}", field="--size")
+    return w, h
+
+
+def run(args: argparse.Namespace) -> int:
+    from parkpilot.app.session import DriveOptions, DriveSession
+    from parkpilot.app.window import AppConfig, DriveApp
+
+    w, h = _size(args.size)
+    options = DriveOptions(scene=args.scene, seed=args.seed, range=args.range, out=args.out,
+                           record=not args.no_record, keep_only_accepted=args.keep_only_accepted,
+                           jpeg_quality=args.jpeg_quality)
+    session = DriveSession(options)
+    config = AppConfig(size=(w, h), view_width=max(w - 480, 480), heading_up=not args.north_up,
+                       fps_cap=args.fps_cap, lockstep=args.lockstep, headless=args.headless)
+    try:
+        app = DriveApp(session, config)
+    except Exception as exc:                 # no display, bad driver: nothing was recorded yet
+        session.close(save=False)
+        from parkpilot.errors import ConfigError
+        raise ConfigError(f"cannot open the window ({exc}); on a machine without a display use "
+                          "--headless", field="display") from None
+    summary = app.run(max_frames=args.max_frames, screenshot=args.screenshot)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{len(summary['saved'])} episode(s) saved in {args.out}" if options.record else "not recorded")
+    return 0
