@@ -1,0 +1,78 @@
+"""`parkpilot collect`: expert demonstrations, headless, in parallel worker processes.
+
+    parkpilot collect --expert --episodes 200 --range mixed --seed 0 --workers 2 --out recordings/expert
+
+Writes one .mcap per kept episode (expert_<scene>_<seed>.mcap), collect_config.toml (the resolved
+configuration), summary.json and episodes.jsonl next to them; prints a summary (with --json: one JSON
+object on the last line).
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from parkpilot.scene import DEFAULT_SCENE
+
+
+def register(sub) -> None:
+    p = sub.add_parser("collect", help="collect expert demonstrations headlessly")
+    p.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene file (default: scenes/default.toml)")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--range", choices=("short", "long", "mixed"), default="mixed",
+                   help="start distance class; mixed alternates short and long")
+    p.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED+i")
+    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument("--out", default="recordings/expert", help="output folder")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object (last line)")
+    p.add_argument("--keep-all", action="store_true",
+                   help="keep every episode (default: only those within the acceptance bound)")
+    p.add_argument("--expert", action="store_true", help="drive with the expert (the only driver for now)")
+    p.add_argument("--no-cameras", action="store_true", help="do not render or record camera images")
+    p.add_argument("--no-record", action="store_true", help="run and judge only, write no recordings")
+    p.add_argument("--park", choices=("reverse", "forward", "either"), default="reverse",
+                   help="reverse into the slot (default), nose in, or whichever is shorter")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from parkpilot.drivers.collection import CollectConfig, collect, summarize, write_resolved_config
+
+    config = CollectConfig(scene=args.scene, episodes=args.episodes, range=args.range, seed=args.seed,
+                           workers=args.workers, out=args.out, keep_all=args.keep_all,
+                           cameras=not args.no_cameras, record=not args.no_record, park=args.park)
+    results, wall = collect(config, progress=not args.quiet)
+    summary = summarize(results, wall, config.workers)
+    summary.update({"scene": args.scene, "range": args.range, "seed": args.seed, "out": args.out,
+                    "cameras": config.cameras})
+    out = Path(args.out)
+    if config.record:
+        out.mkdir(parents=True, exist_ok=True)
+        write_resolved_config(config, out / "collect_config.toml")
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        with open(out / "episodes.jsonl", "w") as f:
+            for r in results:
+                f.write(json.dumps(r.to_dict()) + "\n")
+    print_summary(summary, file=sys.stdout)
+    if args.json:
+        print(json.dumps(summary))
+    return 0
+
+
+def print_summary(s: dict, file=sys.stdout) -> None:
+    n = s["episodes"]
+    print(f"episodes {n}: success {s['success']} (tsr {100 * s['tsr']:.1f}%), accepted {s['accepted']} "
+          f"({100 * s['accept_rate']:.1f}%), collisions {s['collisions']}, planning failures "
+          f"{s['planning_failures']}, timeouts {s['timeouts']}", file=file)
+    if s.get("mean_position_error_m") is not None:
+        print(f"accuracy (successes): mean {s['mean_position_error_m']:.3f} m / {s['mean_heading_error_deg']:.2f} deg, "
+              f"max {s['max_position_error_m']:.3f} m / {s['max_heading_error_deg']:.2f} deg", file=file)
+    print(f"mean episode {s['mean_time_s']:.1f} s simulated; {s['frames']} camera frames, "
+          f"{s['bytes'] / 1e6:.1f} MB kept in {s['kept']} files; {s['episodes_per_min']:.1f} episodes/min, "
+          f"{s['realtime_factor']:.1f}x real time per worker ({s['workers']} workers, {s['wall_s']:.0f} s)",
+          file=file)
+    for cls, r in s.get("by_range", {}).items():
+        print(f"  {cls}: {r['episodes']} episodes, tsr {100 * r['tsr']:.1f}%, accepted "
+              f"{100 * r['accept_rate']:.1f}%, collisions {r['collisions']}, mean {r['mean_time_s']:.1f} s",
+              file=file)
