@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from parkpilot.safety.limits import clamp_command
-from parkpilot.types import Command, EgoState, SensorBundle, Slot, VehicleTruth
+from parkpilot.types import Command, EgoState, Gear, SensorBundle, Slot, VehicleTruth
 
 
 class Driver(Protocol):
@@ -21,15 +21,20 @@ class Driver(Protocol):
 
 
 class Estimator(Protocol):
-    def process(self, bundle: SensorBundle) -> EgoState:
+    def process(self, bundle: SensorBundle) -> EgoState | None:
+        """The state estimate, or None while the estimator has none yet (the EKF before its first fix)."""
         ...
+
+
+# Until the estimator has a state there is nothing to drive from: the car stands still in park.
+HOLD = Command(0.0, 0.0, 1.0, Gear.P)
 
 
 @dataclass
 class Tick:
     t: float
     bundle: SensorBundle
-    ego: EgoState
+    ego: EgoState | None                 # None until the estimator has its first state
     commands: dict[str, Command]
     final: Command
     mode: str
@@ -47,8 +52,11 @@ class DriveLoop:
     def step(self, keys: list[Any] = ()) -> Tick:
         bundle = self.vehicle.read()
         ego = self.estimator.process(bundle)
-        cmd = self.driver.act(ego, bundle)
-        final = clamp_command(self.vehicle.params, cmd, ego.v, ego.gear)
+        if ego is None:
+            cmd = final = HOLD
+        else:
+            cmd = self.driver.act(ego, bundle)
+            final = clamp_command(self.vehicle.params, cmd, ego.v, ego.gear)
         self.vehicle.write(final)
         truth = self.vehicle.truth() if hasattr(self.vehicle, "truth") else None
         collisions = list(getattr(self.vehicle, "new_collisions", []))

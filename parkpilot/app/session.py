@@ -197,20 +197,13 @@ class DriveSession:
         return path
 
     def metadata(self):
-        from parkpilot.recording.metadata import EpisodeMetadata
         from parkpilot.config import to_dict
-        target = self.episode.target
-        cams = [c.to_dict() for c in getattr(self.vehicle, "cameras", [])]
-        vcfg = getattr(self.vehicle, "config", None)
-        extra = {"episode_config": to_dict(self.episode.config), "episode": self.episode.to_dict(),
-                 "session_episode": self.index + 1, "base_seed": self.base_seed,
+        from parkpilot.recording.metadata import sim_episode_metadata
+        extra = {"session_episode": self.index + 1, "base_seed": self.base_seed,
                  "keyboard_config": to_dict(self.driver.config)}
-        if vcfg is not None and dataclasses.is_dataclass(vcfg):
-            extra["sim_vehicle_config"] = to_dict(vcfg)
-        return EpisodeMetadata(scene_text=self.scene.text, scene_sha256=self.scene.sha256,
-                               scene_name=self.scene.name, seed=self.seed, vehicle=self.params.to_dict(),
-                               cameras=cams, target_slot=dataclasses.asdict(target), driver=self.driver.name,
-                               episode_range=self.episode.distance_class, extra=extra)
+        return sim_episode_metadata(self.scene, self.episode, driver=self.driver.name, params=self.params,
+                                    cameras=getattr(self.vehicle, "cameras", []),
+                                    sim_vehicle_config=getattr(self.vehicle, "config", None), extra=extra)
 
     def _open_writer(self):
         if not self.options.record:

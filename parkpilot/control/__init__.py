@@ -7,6 +7,7 @@
 
 Never imports parkpilot.sim: on the car the same code runs against CanVehicle.
 """
+from parkpilot.control.decimated import DecimatedTracker
 from parkpilot.control.cusps import detect_cusps, segment_directions, split_at_cusps
 from parkpilot.control.follower import Directive, TrackerConfig
 from parkpilot.control.longitudinal import LongitudinalConfig, LongitudinalMap, PedalTable, build_pedal_table
@@ -15,7 +16,7 @@ from parkpilot.control.reference import SpeedLimits
 from parkpilot.control.tracker import PathTracker
 
 __all__ = [
-    "Directive", "LongitudinalConfig", "LongitudinalMap", "MpcConfig", "MpcController", "MpcSolver",
+    "DecimatedTracker", "Directive", "LongitudinalConfig", "LongitudinalMap", "MpcConfig", "MpcController", "MpcSolver",
     "MpcWeights", "PathTracker", "PedalTable", "SpeedLimits", "TrackerConfig", "build_pedal_table",
     "detect_cusps", "segment_directions", "split_at_cusps",
 ]

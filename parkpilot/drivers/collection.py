@@ -22,7 +22,7 @@ import numpy as np
 
 from parkpilot.errors import ConfigError, PlanningError
 from parkpilot.evaluation.outcome import JudgeConfig, Outcome, judge, slot_errors
-from parkpilot.types import Command, Gear, VehicleParams
+from parkpilot.types import VehicleParams
 
 RANGES = ("short", "long", "mixed")
 PLANNING_FAILURE = "planning_failure"
@@ -147,39 +147,17 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
     writer = None
     path = Path(config.out) / recording_name(scene.name, seed)
     if config.record:
-        from parkpilot.recording import EpisodeMetadata, EpisodeWriter
-        meta = EpisodeMetadata(
-            scene_text=scene.text, scene_sha256=scene.sha256, scene_name=scene.name, seed=seed,
-            vehicle=params.to_dict(), cameras=[c.to_dict() for c in vehicle.cameras],
-            target_slot={"id": episode.target.id, "row": episode.target.row, "index": episode.target.index,
-                         "x": episode.target.x, "y": episode.target.y, "yaw": episode.target.yaw,
-                         "width": episode.target.width, "length": episode.target.length},
-            driver="expert", episode_range=cls,
-            extra={"episode": episode.to_dict(), "park": config.park})
+        from parkpilot.recording import EpisodeWriter
+        from parkpilot.recording.metadata import sim_episode_metadata
+        meta = sim_episode_metadata(scene, episode, driver="expert", params=params, cameras=vehicle.cameras,
+                                    sim_vehicle_config=vehicle.config, extra={"park": config.park})
         writer = EpisodeWriter(path, meta)
     loop = DriveLoop(vehicle, ekf, expert, recorder=writer, mode="autonomous", goal=episode.target)
     frames = ticks = 0
     driven: list[tuple[float, float]] = []
     result_outcome, judgement, collision, detail = None, None, None, ""
-    hold = Command(0.0, 0.0, 1.0, Gear.P)
     try:
         while True:
-            if not ekf.initialized:
-                # Until the EKF has its first fix there is no state to drive from: stand still.
-                bundle = vehicle.read()
-                ego = ekf.process(bundle)
-                vehicle.write(hold)
-                truth = vehicle.truth()
-                if writer is not None:
-                    writer.write_tick(bundle.t, bundle=bundle, ego=ego, commands={expert.name: hold},
-                                      final=hold, mode="autonomous", truth=truth)
-                frames += len(bundle.cameras)
-                ticks += 1
-                if truth.t >= timeout:
-                    judgement = judge(scene, episode.target, truth.pose, params, t=truth.t, stopped=True,
-                                      config=jcfg)
-                    break
-                continue
             try:
                 tick = loop.step()
             except PlanningError as exc:
@@ -188,6 +166,12 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
             ticks += 1
             frames += len(tick.bundle.cameras)
             truth = tick.truth
+            if tick.ego is None:             # the EKF has no fix yet: the loop holds the car
+                if truth.t >= timeout:
+                    judgement = judge(scene, episode.target, truth.pose, params, t=truth.t, stopped=True,
+                                      config=jcfg)
+                    break
+                continue
             if config.keep_paths and ticks % 10 == 0:
                 driven.append((truth.x, truth.y))
             stopped = abs(truth.v) < 0.05

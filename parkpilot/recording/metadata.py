@@ -127,3 +127,19 @@ def decode_json_record(record: dict[str, str], key: str, *, name: str, source: s
         raise RecordingError(f"missing key {key!r}", source=source, field=name) from None
     except json.JSONDecodeError:
         raise RecordingError("value is not valid JSON", source=source, field=f"{name}.{key}") from None
+
+
+def sim_episode_metadata(scene, episode, *, driver: str, params, cameras, sim_vehicle_config=None,
+                         extra: dict | None = None) -> EpisodeMetadata:
+    """Metadata of a simulated episode, with everything `parkpilot replay --check` needs to re-simulate it
+    (scene text, seed, EpisodeConfig, SimVehicleConfig). Shared by every recorder of sim episodes."""
+    from parkpilot.config import to_dict
+
+    more = {"episode_config": to_dict(episode.config), "episode": episode.to_dict()}
+    if sim_vehicle_config is not None and dataclasses.is_dataclass(sim_vehicle_config):
+        more["sim_vehicle_config"] = to_dict(sim_vehicle_config)
+    more.update(extra or {})
+    return EpisodeMetadata(scene_text=scene.text, scene_sha256=scene.sha256, scene_name=scene.name,
+                           seed=episode.seed, vehicle=params.to_dict(), cameras=[c.to_dict() for c in cameras],
+                           target_slot=dataclasses.asdict(episode.target), driver=driver,
+                           episode_range=episode.distance_class, extra=more)
