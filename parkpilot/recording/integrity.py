@@ -45,19 +45,24 @@ def _crc_range(f: BinaryIO, start: int, end: int) -> int:
     return crc
 
 
+def open_recording(path: Path):
+    """(size, binary file) of a recording to read, or a RecordingError saying why it cannot be opened."""
+    try:
+        size = path.stat().st_size
+        return size, open(path, "rb")
+    except FileNotFoundError:
+        raise RecordingError("no such file", source=str(path)) from None
+    except OSError as exc:
+        raise RecordingError(f"cannot open: {exc.strerror}", source=str(path)) from None
+
+
 def check_finished_file(path: Path) -> FileLayout:
     """Raise RecordingError (naming the file and the defect) unless `path` is a complete, undamaged
     MCAP file. Reads only; never modifies the file."""
     src = str(path)
     unfinished_hint = ("it was not finished (crash or kill while recording?); "
                        "`parkpilot recordings recover` rebuilds a valid file from it")
-    try:
-        size = path.stat().st_size
-        f = open(path, "rb")
-    except FileNotFoundError:
-        raise RecordingError("no such file", source=src) from None
-    except OSError as exc:
-        raise RecordingError(f"cannot open: {exc.strerror}", source=src) from None
+    size, f = open_recording(path)
     with f:
         head = f.read(len(MAGIC))
         if not MAGIC.startswith(head):          # a short file may still be a cut-off MCAP

@@ -19,7 +19,7 @@ from parkpilot.errors import RecordingError
 from parkpilot.recording import codec
 from parkpilot.recording.container import FLUSH_INTERVAL_S, LIBRARY, new_mcap_writer
 from parkpilot.recording.durable import move_into_place, sync_file
-from parkpilot.recording.integrity import MAGIC
+from parkpilot.recording.integrity import MAGIC, open_recording
 from parkpilot.recording.metadata import EPISODE_RECORD, RECOVERY_RECORD, dumps
 from parkpilot.recording.versioning import check_readable
 from parkpilot.recording.writer import PARTIAL_SUFFIX, utc_now
@@ -134,13 +134,7 @@ def recover(partial_path: str | Path) -> RecoveryReport:
     """Write a valid recording from the readable prefix of `partial_path`; see the module doc."""
     source = Path(partial_path)
     src = str(source)
-    try:
-        size = source.stat().st_size
-        f = open(source, "rb")
-    except FileNotFoundError:
-        raise RecordingError("no such file", source=src) from None
-    except OSError as exc:
-        raise RecordingError(f"cannot open: {exc.strerror}", source=src) from None
+    size, f = open_recording(source)
     with f:
         head = f.read(len(MAGIC))
         if head != MAGIC:
