@@ -90,6 +90,8 @@ class Episode:
 
 def sample_episode(scene: Scene, seed: int, config: EpisodeConfig = EpisodeConfig(),
                    vehicle: VehicleParams = VehicleParams()) -> Episode:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"a seed is a non-negative integer, got {seed!r}", field="seed")
     rng = np.random.default_rng(seed)
     n = len(scene.slots)
     if config.target_slot is not None:

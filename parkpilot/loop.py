@@ -53,14 +53,15 @@ class DriveLoop:
         bundle = self.vehicle.read()
         ego = self.estimator.process(bundle)
         if ego is None:
-            cmd = final = HOLD
+            commands, final = {}, HOLD           # no driver was asked: record only what the car got
         else:
             cmd = self.driver.act(ego, bundle)
+            commands = {self.driver.name: cmd}
             final = clamp_command(self.vehicle.params, cmd, ego.v, ego.gear)
         self.vehicle.write(final)
         truth = self.vehicle.truth() if hasattr(self.vehicle, "truth") else None
         collisions = list(getattr(self.vehicle, "new_collisions", []))
-        tick = Tick(bundle.t, bundle, ego, {self.driver.name: cmd}, final, self.mode, truth, collisions)
+        tick = Tick(bundle.t, bundle, ego, commands, final, self.mode, truth, collisions)
         if self.recorder is not None:
             self.recorder.write_tick(bundle.t, bundle=bundle, ego=ego, commands=tick.commands, final=final,
                                      mode=self.mode, truth=truth, keys=list(keys))

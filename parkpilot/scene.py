@@ -393,6 +393,18 @@ def validate_geometry(scene: Scene) -> None:
                                  field=f"lot.pillars[{i}]")
         if not lot_in.contains(pp):
             raise SceneError(f"pillar {pl.name!r} lies outside the lot", source=src, field=f"lot.pillars[{i}]")
+    for i, isl in enumerate(scene.islands):
+        ip = Polygon(isl.polygon)
+        if not ip.is_valid or ip.area <= 0:
+            raise SceneError("island polygon is self-intersecting or has no area", source=src,
+                             field=f"lot.islands[{i}].polygon")
+        if not lot_in.contains(ip):
+            raise SceneError(f"island {isl.name!r} lies outside the lot", source=src, field=f"lot.islands[{i}]")
+        for j in tree.query(ip):
+            if ip.intersection(polys[int(j)]).area > 1e-6:
+                s = scene.slots[int(j)]
+                raise SceneError(f"island {isl.name!r} overlaps slot {s.row}{s.index}", source=src,
+                                 field=f"lot.islands[{i}]")
     for i, a in enumerate(scene.aisles):
         if not lot.buffer(0.5).contains(a.line):
             raise SceneError(f"aisle {a.name!r} leaves the lot", source=src, field=f"lot.aisles[{i}].points")

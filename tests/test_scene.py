@@ -104,3 +104,26 @@ def test_parse_scene_is_pure(default_scene):
     again = parse_scene(DEFAULT_TEXT, "again")
     assert [s.pose for s in again.slots] == [s.pose for s in default_scene.slots]
     assert again.sha256 == default_scene.sha256
+
+
+def test_bad_island_is_a_scene_error(tmp_path, capsys):
+    bad = DEFAULT_TEXT.replace("[[lot.entrances]]", "[[lot.islands]]\npolygon = [[20.0, 9.0], [22.0, 11.0], "
+                               "[22.0, 9.0], [20.0, 11.0]]\n\n[[lot.entrances]]", 1)
+    path = tmp_path / "island.toml"
+    path.write_text(bad)
+    assert main(["scenes", "validate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "lot.islands[0].polygon" in err and len(err.strip().splitlines()) == 1
+
+
+def test_show_to_a_bad_path_is_one_line(tmp_path, capsys):
+    assert main(["scenes", "show", str(ROOT / "scenes" / "compact.toml"), "--png", str(tmp_path / "x.jpgg")]) == 2
+    assert "expected a .png" in capsys.readouterr().err
+    out = tmp_path / "new" / "dir" / "scene.png"           # missing folders are made
+    assert main(["scenes", "show", str(ROOT / "scenes" / "compact.toml"), "--png", str(out)]) == 0
+    assert out.exists()
+
+
+def test_negative_seed_is_one_line(capsys):
+    assert main(["scenes", "show", str(ROOT / "scenes" / "compact.toml"), "--png", "/tmp/x.png", "--seed", "-1"]) == 2
+    assert "seed" in capsys.readouterr().err

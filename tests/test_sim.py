@@ -151,3 +151,12 @@ def test_raycast_hits_the_wall(default_scene):
     d = w.raycast(20.0, 20.0, math.pi / 2, 20.0)                  # north wall at y = 34 (radius 0.1)
     assert d == pytest.approx(34.0 - 0.1 - 20.0, abs=1e-3)
     assert w.raycast(20.0, 20.0, math.pi / 2, 5.0) == math.inf
+
+
+def test_start_collision_is_reported_by_the_first_step(default_scene):
+    import dataclasses
+    e = sample_episode(default_scene, 0, EpisodeConfig(occupancy=0.0))
+    w = World(default_scene, dataclasses.replace(e, start=Pose2(8.0, 17.0, 0.0)))
+    first = w.step(Command(0.0, 0.0, 1.0, Gear.P))
+    assert [c.kind for c in first] == ["pillar"]
+    assert w.step(Command(0.0, 0.0, 1.0, Gear.P)) == []

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from parkpilot.app.view import FollowView, ViewState, compose_frame
-from parkpilot.errors import RecordingError
+from parkpilot.errors import ConfigError, RecordingError
 from parkpilot.geometry import Pose2
 from parkpilot.recording import codec
 from parkpilot.recording.reader import EpisodeReader
@@ -84,11 +84,17 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
     thumb_h = (size[1] - 4 * (n_cams + 1)) // n_cams
     thumb = (int(thumb_h * w0 / max(h0, 1)), thumb_h)
     out = Path(out)
+    if not fps > 0:
+        raise ConfigError(f"frames per second must be positive, got {fps}", source=str(out), field="fps")
+    if out.suffix.lower() not in (".mp4", ".m4v", ".mov"):
+        raise ConfigError(f"expected an .mp4 file name, got {out.name!r}", source=str(out))
+    if out.exists():
+        raise ConfigError("already exists; nothing is overwritten", source=str(out))
     out.parent.mkdir(parents=True, exist_ok=True)
     frame_w = size[0] + thumb[0] + 8
     writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, (frame_w, size[1]))
     if not writer.isOpened():
-        raise OSError(f"cannot open video writer for {out}")
+        raise ConfigError("cannot open a video writer for this file", source=str(out))
     latest: dict[str, np.ndarray] = {}
     trail: list[tuple[float, float]] = []
     next_t = None

@@ -8,9 +8,11 @@ exit code 1 instead of a traceback.
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 from pathlib import Path
 
+from parkpilot.errors import ConfigError
 from parkpilot.scene import DEFAULT_SCENE
 
 _NEEDED = (("parkpilot.estimation", "Ekf", "the EKF"), ("parkpilot.control", "PathTracker", "the MPC path tracker"),
@@ -57,6 +59,8 @@ def run(args) -> int:
 
     out = Path(args.out)
     scene = load_scene(args.scene)
+    if args.short <= 0 and args.long <= 0:
+        raise ConfigError("nothing to run: --short and --long are both 0", field="short")
     run_dir = _fresh_dir(out / "recordings")
     results = []
     wall = 0.0
@@ -79,13 +83,17 @@ def run(args) -> int:
             results += r
             wall += w
     summary = summarize(results, wall, args.workers)
-    summary["out"] = str(out)
-    write_resolved_config(configs[0], run_dir / "collect_config.toml")
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    summary["out"] = str(run_dir)
+    # Everything of this run stays together in run_dir; DIR/demo_paths.png is a copy of the latest plot.
+    for c in configs:
+        write_resolved_config(c, run_dir / f"collect_config_{c.range}.toml")
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print_summary(summary)
-    png = out / "demo_paths.png"
+    png = run_dir / "demo_paths.png"
     draw_paths(scene, results, png)
-    print(f"wrote {png} and {sum(r.kept for r in results)} recordings in {run_dir}")
+    shutil.copyfile(png, out / "demo_paths.png")
+    print(f"wrote {out / 'demo_paths.png'} and {sum(r.kept for r in results)} recordings, summary and "
+          f"configs in {run_dir}")
     if args.json:
         print(json.dumps(summary))
     return 0

@@ -107,6 +107,10 @@ def distance_class(config: CollectConfig, index: int) -> str:
     return "short" if index % 2 == 0 else "long"
 
 
+# Written next to the recordings by `parkpilot collect`; checked up front like the recordings.
+SIDE_FILES = ("collect_config.toml", "summary.json", "episodes.jsonl")
+
+
 def recording_name(scene_name: str, seed: int) -> str:
     return f"expert_{scene_name}_{seed}.mcap"
 
@@ -186,7 +190,7 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
                                   ended=True, config=jcfg)
                 break
             if truth.t >= timeout:
-                judgement = judge(scene, episode.target, truth.pose, params, t=truth.t, stopped=True,
+                judgement = judge(scene, episode.target, truth.pose, params, t=truth.t, stopped=stopped,
                                   config=jcfg)
                 break
     except BaseException:
@@ -243,12 +247,14 @@ def collect(config: CollectConfig, progress: bool = True) -> tuple[list[EpisodeR
     out = Path(config.out)
     if config.record:
         out.mkdir(parents=True, exist_ok=True)
+        taken = [out / name for name in SIDE_FILES]
         for i in range(config.episodes):
             f = out / recording_name(scene.name, config.seed + i)
-            for p in (f, f.with_name(f.name + ".partial")):
-                if p.exists():
-                    raise ConfigError(f"{p} already exists; nothing is overwritten: choose another --out "
-                                      f"or --seed", source=str(out), field="out")
+            taken += [f, f.with_name(f.name + ".partial")]
+        for p in taken:
+            if p.exists():
+                raise ConfigError(f"{p} already exists; nothing is overwritten: choose another --out "
+                                  f"or --seed", source=str(out), field="out")
     t0 = time.perf_counter()
     results: list[EpisodeResult] = []
     bar = _bar(config.episodes, progress)

@@ -278,7 +278,7 @@ class ExpertDriver:
         self._t_replan = ego.t
         try:
             if phase == MANOEUVRE or self._idx >= plan.handover_index:
-                new = self.planner.plan_manoeuvre(ego.pose, self.target, ego.v)
+                new = self.planner.plan_manoeuvre(ego.pose, self.target, ego.v, park=plan.info.get("park"))
             else:
                 new = self.planner.plan(ego.pose, self.target, ego.v)
         except PlanningError as exc:

@@ -84,8 +84,11 @@ def judge(scene: Scene, target: Slot, rear_axle: Pose2, params: VehicleParams, *
     ok_accept = pos <= config.accept_position_m + _EPS and yaw <= config.accept_heading_deg + _EPS
     if collision:
         return Judgement(Outcome.COLLISION, pos, yaw, False, slot_id, t, collision)
-    if not stopped and not ended and t < config.timeout_s:
-        return Judgement(Outcome.RUNNING, pos, yaw, False, slot_id, t)
+    if not stopped and not ended:
+        if t < config.timeout_s:
+            return Judgement(Outcome.RUNNING, pos, yaw, False, slot_id, t)
+        return Judgement(Outcome.TIMEOUT, pos, yaw, False, slot_id, t,
+                         f"still moving after {config.timeout_s:.0f} s")
     if pos <= config.success_position_m + _EPS and yaw <= config.success_heading_deg + _EPS:
         return Judgement(Outcome.SUCCESS, pos, yaw, ok_accept, slot_id, t)
     if slot_id == target.id:

@@ -30,11 +30,19 @@ def sync_dir(path: Path) -> None:
 
 
 def move_into_place(src: Path, dst: Path) -> None:
-    """Atomically rename src to dst, refusing to replace an existing dst. The exists-check and the
-    os.replace are not one atomic step, but both names belong to this recorder, so the window only
-    matters against another process racing for the same episode name."""
-    if dst.exists():
+    """Rename src to dst, refusing to replace an existing dst. A hard link fails atomically when dst
+    exists, so no other process can slip a file in between check and rename; on file systems without
+    hard links fall back to check-then-replace."""
+    try:
+        os.link(src, dst)
+    except FileExistsError:
         raise RecordingError(f"refusing to overwrite existing file; the data is kept in {src.name}",
-                             source=str(dst))
-    os.replace(src, dst)
+                             source=str(dst)) from None
+    except OSError:
+        if dst.exists():
+            raise RecordingError(f"refusing to overwrite existing file; the data is kept in {src.name}",
+                                 source=str(dst)) from None
+        os.replace(src, dst)
+    else:
+        os.unlink(src)
     sync_dir(dst.parent)

@@ -202,6 +202,7 @@ class EpisodeWriter:
             move_into_place(self.partial_path, self.path)
         except OSError as exc:
             self._close_quietly()
+            self._state = "failed"       # the .partial is all there is now: discard() must refuse it
             raise RecordingError(f"cannot finish recording: {exc}; the data so far is in "
                                  f"{self.partial_path.name}", source=str(self.path)) from None
         return self.path

@@ -63,6 +63,7 @@ class World:
         self.state = VehicleState(x=s.x, y=s.y, yaw=s.yaw, gear=Gear.P)
         self.steps = 0
         self.collisions: list[Collision] = []
+        self._reported = 0                       # collisions already returned by step()
         self._labels: dict[pymunk.Shape, tuple[str, str]] = {}
         self.obstacles: list[Obstacle] = []
         self.space = pymunk.Space()
@@ -146,7 +147,7 @@ class World:
 
     def step(self, cmd: Command) -> list[Collision]:
         """One fixed physics step. Returns the collisions that began during it."""
-        n_before = len(self.collisions)
+        n_before = self._reported
         if self.collisions and self.config.stop_on_collision:
             self.state.v = 0.0
             self.state.accel = 0.0
@@ -161,6 +162,7 @@ class World:
         self._place_ego()
         self.space.step(self.config.dt)
         self._place_ego()      # undo any solver nudge: the bicycle model owns the pose
+        self._reported = len(self.collisions)
         return self.collisions[n_before:]
 
     @property

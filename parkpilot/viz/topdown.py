@@ -149,5 +149,16 @@ class TopDownRenderer:
 
 
 def save_png(path, img: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), img):
-        raise OSError(f"could not write {path}")
+    from pathlib import Path
+
+    from parkpilot.errors import ConfigError
+    p = Path(path)
+    if p.suffix.lower() != ".png":
+        raise ConfigError(f"expected a .png file name, got {p.name!r}", source=str(p))
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        ok = cv2.imwrite(str(p), img)
+    except (OSError, cv2.error) as exc:
+        raise ConfigError(f"cannot write the image ({exc})", source=str(p)) from None
+    if not ok:
+        raise ConfigError("cannot write the image", source=str(p))
