@@ -23,7 +23,7 @@ from pathlib import Path
 
 from _common import ROOT, emit
 
-from parkpilot.drivers.collection import CollectConfig, collect, summarize
+from parkpilot.collection import CollectConfig, collect, summarize
 
 
 def run(scene: str, episodes: int, rng: str, seed: int, workers: int, cameras: bool, out: Path) -> dict:

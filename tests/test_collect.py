@@ -4,7 +4,7 @@ import json
 import pytest
 
 from parkpilot.cli import main
-from parkpilot.drivers.collection import CollectConfig, collect, distance_class, summarize
+from parkpilot.collection import CollectConfig, collect, distance_class, summarize
 from parkpilot.evaluation.outcome import JudgeConfig
 from tests.conftest import ROOT
 

@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from parkpilot.drivers.collection import CollectConfig, run_episode
+from parkpilot.collection import CollectConfig, run_episode
 from parkpilot.drivers.expert import ExpertDriver
 from parkpilot.episode import sample_episode
 from parkpilot.errors import PlanningError

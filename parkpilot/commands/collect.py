@@ -37,7 +37,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from parkpilot.drivers.collection import CollectConfig, collect, summarize, write_resolved_config
+    from parkpilot.collection import CollectConfig, collect, summarize, write_resolved_config
 
     config = CollectConfig(scene=args.scene, episodes=args.episodes, range=args.range, seed=args.seed,
                            workers=args.workers, out=args.out, keep_all=args.keep_all,

@@ -54,7 +54,7 @@ def run(args) -> int:
         print("parkpilot demo: cannot run the expert yet, missing: " + "; ".join(missing), file=sys.stderr)
         return 1
     from parkpilot.commands.collect import print_summary
-    from parkpilot.drivers.collection import CollectConfig, collect, summarize, write_resolved_config
+    from parkpilot.collection import CollectConfig, collect, summarize, write_resolved_config
     from parkpilot.scene import load_scene
 
     out = Path(args.out)
@@ -110,25 +110,11 @@ def _fresh_dir(base: Path) -> Path:
 
 
 def _collect_both(configs):
-    import multiprocessing as mp
-    import time
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    from parkpilot.drivers.collection import _job, _tick_bar, _bar, _worker_init
-    jobs = [(c, i) for c in sorted(configs, key=lambda c: c.range) for i in range(c.episodes)]
-    jobs.sort(key=lambda j: 0 if j[0].range == "long" else 1)      # the long episode first
-    t0 = time.perf_counter()
-    results = []
-    bar = _bar(len(jobs), True)
-    with ProcessPoolExecutor(max_workers=configs[0].workers, mp_context=mp.get_context("spawn"),
-                             initializer=_worker_init) as pool:
-        for f in as_completed([pool.submit(_job, j) for j in jobs]):
-            results.append(f.result())
-            _tick_bar(bar, results)
-    if bar is not None:
-        bar.close()
-    results.sort(key=lambda r: (r.range, r.index))
-    return results, time.perf_counter() - t0
+    """One pool for both sets, so the long episode overlaps the short ones (submitted first)."""
+    from parkpilot.collection import run_jobs
+    jobs = [(c, i) for c in sorted(configs, key=lambda c: c.range != "long") for i in range(c.episodes)]
+    results, wall = run_jobs(jobs, configs[0].workers)
+    return sorted(results, key=lambda r: (r.range, r.index)), wall
 
 
 def draw_paths(scene, results, png: Path) -> None:

@@ -1,4 +1,4 @@
-"""Expert demonstration collection: run episodes (SimVehicle + Ekf + ExpertDriver in the DriveLoop),
+"""Expert demonstration collection (an episode runner, not a driver): run episodes (SimVehicle + Ekf + ExpertDriver in the DriveLoop),
 judge them, record them in the episode format, keep the accepted ones.
 
     results = collect(CollectConfig(scene="scenes/default.toml", episodes=8, workers=2, out="recordings/x"))
@@ -10,6 +10,7 @@ spawned processes (safe on every platform); each loads the scene once. One file 
 """
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import sys
@@ -255,26 +256,33 @@ def collect(config: CollectConfig, progress: bool = True) -> tuple[list[EpisodeR
             if p.exists():
                 raise ConfigError(f"{p} already exists; nothing is overwritten: choose another --out "
                                   f"or --seed", source=str(out), field="out")
+    return run_jobs([(config, i) for i in range(config.episodes)], config.workers, progress)
+
+
+def run_jobs(jobs: list[tuple[CollectConfig, int]], workers: int, progress: bool = True
+             ) -> tuple[list[EpisodeResult], float]:
+    """Run (config, episode index) jobs, in `workers` spawned processes when > 1; returns the results in
+    the order of `jobs` and the wall time."""
     t0 = time.perf_counter()
-    results: list[EpisodeResult] = []
-    bar = _bar(config.episodes, progress)
+    done: dict[int, EpisodeResult] = {}
+    bar = _bar(len(jobs), progress)
     try:
-        if config.workers <= 1 or config.episodes <= 1:
-            for i in range(config.episodes):
-                results.append(run_episode(config, i))
-                _tick_bar(bar, results)
+        if workers <= 1 or len(jobs) <= 1:
+            for k, job in enumerate(jobs):
+                done[k] = _job(job)
+                _tick_bar(bar, list(done.values()))
         else:
             ctx = mp.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=min(config.workers, config.episodes), mp_context=ctx,
-                                     initializer=_worker_init) as pool:
-                futs = [pool.submit(_job, (config, i)) for i in range(config.episodes)]
-                for f in as_completed(futs):
-                    results.append(f.result())
-                    _tick_bar(bar, results)
+            with single_threaded_workers(), ProcessPoolExecutor(
+                    max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_worker_init) as pool:
+                futures = {pool.submit(_job, job): k for k, job in enumerate(jobs)}
+                for f in as_completed(futures):
+                    done[futures[f]] = f.result()
+                    _tick_bar(bar, list(done.values()))
     finally:
         if bar is not None:
             bar.close()
-    results.sort(key=lambda r: r.index)
+    results = [done[k] for k in range(len(jobs))]
     return results, time.perf_counter() - t0
 
 
@@ -282,9 +290,27 @@ def _worker_init() -> None:
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-    # One thread per worker: the workers are the parallelism (BLAS threads would fight them).
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+
+
+@contextlib.contextmanager
+def single_threaded_workers():
+    """One BLAS thread per worker: the workers are the parallelism (BLAS threads would fight them).
+    Set in the parent, around the pool's creation, because a spawned worker's BLAS reads these before any
+    initializer runs."""
+    saved = {var: os.environ.get(var) for var in _THREAD_VARS}
+    for var in _THREAD_VARS:
         os.environ.setdefault(var, "1")
+    try:
+        yield
+    finally:
+        for var, value in saved.items():
+            if value is None:
+                os.environ.pop(var, None)
+            else:
+                os.environ[var] = value
+
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def _bar(total: int, enabled: bool):
