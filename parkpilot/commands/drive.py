@@ -21,11 +21,11 @@ def register(sub) -> None:
     p.add_argument("--no-record", action="store_true", help="drive without recording")
     p.add_argument("--keep-only-accepted", action="store_true",
                    help="keep only episodes that meet the acceptance bound (0.3 m / 1 deg)")
-    p.add_argument("--jpeg-quality", type=int, default=90, help="camera JPEG quality in the recording")
+    p.add_argument("--jpeg-quality", type=_int_in(1, 100), default=90, help="camera JPEG quality in the recording")
     p.add_argument("--north-up", action="store_true", help="north-up view instead of heading-up (V toggles)")
     p.add_argument("--size", default="1280x720", help="window size WxH (default 1280x720)")
-    p.add_argument("--fps-cap", type=int, default=60, help="frame limiter, 0 for none (default 60)")
-    p.add_argument("--max-frames", type=int, default=None, help="stop (saving) after N frames (tests, benchmarks)")
+    p.add_argument("--fps-cap", type=_int_in(0, 1000), default=60, help="frame limiter, 0 for none (default 60)")
+    p.add_argument("--max-frames", type=_int_in(1, 10**9), default=None, help="stop (saving) after N frames (tests, benchmarks)")
     p.add_argument("--headless", action="store_true", help="no window (SDL dummy video driver)")
     p.add_argument("--lockstep", action="store_true",
                    help="advance a fixed 2 ticks per frame instead of following wall time (deterministic)")
@@ -69,3 +69,16 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"{len(summary['saved'])} episode(s) saved in {args.out}" if options.record else "not recorded")
     return 0
+
+
+def _int_in(lo: int, hi: int):
+    """argparse type: an integer in [lo, hi] (argparse turns the error into one usage line, exit 2)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"expected {lo}..{hi}, got {v}")
+        return v
+    return parse

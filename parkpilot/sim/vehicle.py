@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from parkpilot.episode import Episode
+from parkpilot.errors import ConfigError
 from parkpilot.scene import Scene
 from parkpilot.sim.world import Collision, SimConfig, World
 from parkpilot.types import (CameraCalibration, CameraFrame, Command, Gear, SensorBundle, VehicleParams,
@@ -36,7 +37,8 @@ class SimVehicle:
             self.renderer = SurroundRenderer(scene, episode, self.world.obstacles, self.cameras, RendererConfig())
         n = config.control_period / config.sim.dt
         if abs(n - round(n)) > 1e-9 or round(n) < 1:
-            raise ValueError("control_period must be a positive multiple of the physics step")
+            raise ConfigError(f"must be a positive multiple of the physics step ({config.sim.dt} s), got "
+                              f"{config.control_period}", field="control_period")
         self._substeps = int(round(n))
         cam_n = 1.0 / (config.camera_rate_hz * config.sim.dt)
         self._camera_every = max(int(round(cam_n)), 1)
