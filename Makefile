@@ -9,7 +9,7 @@ export SDL_AUDIODRIVER ?= dummy
 export PYGAME_HIDE_SUPPORT_PROMPT := 1
 export MPLBACKEND := Agg
 
-.PHONY: demo test test-slow bench venv clean
+.PHONY: demo test test-slow bench fuzz venv clean
 
 venv: $(STAMP)
 
@@ -21,11 +21,22 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/parkpilot demo --out demo_out
 
+# First the safety package alone, with 100 % branch coverage enforced (fast; coverage data kept in .venv),
+# then the whole suite once, without coverage.
 test: $(STAMP)
+	COVERAGE_FILE=$(VENV)/.coverage $(PY) -m pytest -q -p no:cacheprovider tests/test_supervisor*.py \
+	  tests/test_safety*.py --cov=parkpilot.safety --cov-branch --cov-report=term-missing --cov-fail-under=100
 	$(PY) -m pytest -q -m "not slow"
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
+
+# The fuzz harness at length (`make test` runs it briefly): the seeded corpus of damaged recordings,
+# scenes, CLI arguments and output paths (tests/fuzz/harness.py), then the hypothesis properties.
+FUZZ_CASES ?= 1200
+fuzz: $(STAMP)
+	$(PY) -m tests.fuzz.harness --cases $(FUZZ_CASES) --seed $${FUZZ_SEED:-0}
+	HYPOTHESIS_PROFILE=fuzz $(PY) -m pytest -q -p no:cacheprovider tests/fuzz -k "not corpus"
 
 bench: $(STAMP)
 	for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

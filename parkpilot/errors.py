@@ -29,3 +29,12 @@ class RecordingError(ParkpilotError):
 
 class PlanningError(ParkpilotError):
     """No collision-free path to the goal exists (or none was found)."""
+
+
+class CheckpointError(ParkpilotError):
+    """A model checkpoint is missing, damaged, of another format version or of another config."""
+
+
+class DatasetError(ParkpilotError):
+    """Recordings cannot be turned into training samples (no EKF estimate, no cameras, a label source
+    the file does not have), or a dataset cache is unusable."""
