@@ -16,12 +16,14 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
 from parkpilot.errors import ConfigError, PlanningError
+from parkpilot.paths import inside, output_dir
 from parkpilot.evaluation.outcome import JudgeConfig, Outcome, judge, slot_errors
 from parkpilot.types import VehicleParams
 
@@ -150,7 +152,7 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
     jcfg = JudgeConfig(config.judge.success_position_m, config.judge.success_heading_deg,
                        config.judge.accept_position_m, config.judge.accept_heading_deg, timeout)
     writer = None
-    path = Path(config.out) / recording_name(scene.name, seed)
+    path = inside(config.out, recording_name(scene.name, seed), field="out")
     if config.record:
         from parkpilot.recording import EpisodeWriter
         from parkpilot.recording.metadata import sim_episode_metadata
@@ -240,45 +242,219 @@ def _job(args) -> EpisodeResult:
 
 # --- many episodes -------------------------------------------------------------------------------------
 
-def collect(config: CollectConfig, progress: bool = True) -> tuple[list[EpisodeResult], float]:
+def collect(config: CollectConfig, progress: bool = True, *, log: bool = False, resume: bool = False
+            ) -> tuple[list[EpisodeResult], float]:
     """Run all episodes (in `workers` spawned processes when > 1); returns results in index order and
-    the wall time."""
+    the wall time.
+
+    log: write collect_config.toml first, then episodes.jsonl and summary.json (atomically rewritten)
+    as each episode finishes, so a killed run leaves a consistent record of what it finished.
+    resume: continue such a run in the same folder: the logged episodes are kept (a recording that was
+    finished but not yet logged is read back), the others run again; the resolved configuration
+    must match the one the folder was started with."""
     from parkpilot.scene import load_scene
     scene = load_scene(config.scene)          # validate up front: a bad file is one clear error
     out = Path(config.out)
-    if config.record:
-        out.mkdir(parents=True, exist_ok=True)
-        taken = [out / name for name in SIDE_FILES]
+    done: dict[int, EpisodeResult] = {}
+    if config.record or log:
+        output_dir(out, field="out")
+    if resume:
+        if not (config.record and log):
+            raise ConfigError("--resume needs a recorded run (not --no-record)", field="resume")
+        done = _resume_state(config, scene.name)
+    elif config.record:
+        taken = [out / name for name in SIDE_FILES] if log else []
         for i in range(config.episodes):
-            f = out / recording_name(scene.name, config.seed + i)
+            f = inside(out, recording_name(scene.name, config.seed + i), field="out")
             taken += [f, f.with_name(f.name + ".partial")]
         for p in taken:
             if p.exists():
                 raise ConfigError(f"{p} already exists; nothing is overwritten: choose another --out "
-                                  f"or --seed", source=str(out), field="out")
-    return run_jobs([(config, i) for i in range(config.episodes)], config.workers, progress)
+                                  f"or --seed, or continue that run with --resume", source=str(out),
+                                  field="out")
+    run_log = RunLog(out, config, done) if log else None
+    if run_log is not None:
+        run_log.start(resumed=resume)
+    todo = [(config, i) for i in range(config.episodes) if i not in done]
+    on_result = None if run_log is None else (lambda k, r: run_log.add(r))
+    results, wall = run_jobs(todo, config.workers, progress, on_result=on_result)
+    all_results = sorted(list(done.values()) + results, key=lambda r: r.index)
+    if run_log is not None:
+        run_log.finish(wall)
+    return all_results, wall
 
 
-def run_jobs(jobs: list[tuple[CollectConfig, int]], workers: int, progress: bool = True
+# --- the run's log: written as episodes finish, read back by --resume ----------------------------------
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write `path` whole or not at all (temp file, fsync, rename over the old version)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _comparable(resolved: dict) -> dict:
+    """The resolved configuration without what may differ between a run and its resumption (the number
+    of workers and how the output folder was spelled): everything that decides the episodes."""
+    import copy
+    d = copy.deepcopy(resolved)
+    for key in ("workers", "out"):
+        d.get("collect", {}).pop(key, None)
+    return d
+
+
+def _resolved_roundtrip(config: CollectConfig) -> dict:
+    import tomllib
+
+    import tomli_w
+    return tomllib.loads(tomli_w.dumps(resolved_config(config)))
+
+
+def _resume_state(config: CollectConfig, scene_name: str) -> dict[int, EpisodeResult]:
+    """Episodes the killed run finished (logged, or recorded but not logged yet); removes the .partial
+    files of episodes that will run again (they are re-run from the same seed)."""
+    import tomllib
+    out = Path(config.out)
+    cfg_file = out / "collect_config.toml"
+    if not cfg_file.is_file():
+        raise ConfigError("nothing to resume: no collect_config.toml in this folder", source=str(out),
+                          field="resume")
+    try:
+        stored = tomllib.loads(cfg_file.read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"cannot read it ({exc})", source=str(cfg_file)) from None
+    want, have = _comparable(_resolved_roundtrip(config)), _comparable(stored)
+    if want != have:
+        diff = _first_difference(have, want)
+        raise ConfigError(f"the run in this folder was started with a different configuration "
+                          f"({diff}); resume with the same options", source=str(cfg_file), field="resume")
+    done: dict[int, EpisodeResult] = {}
+    log_file = out / "episodes.jsonl"
+    if log_file.exists():
+        import json
+        names = {f.name for f in fields(EpisodeResult)}
+        for n, line in enumerate(log_file.read_text().splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                d = json.loads(line)
+                r = EpisodeResult(**{k: v for k, v in d.items() if k in names})
+            except (ValueError, TypeError) as exc:
+                raise ConfigError(f"line {n} is not an episode result ({exc})", source=str(log_file)) from None
+            if not (isinstance(r.index, int) and 0 <= r.index < config.episodes):
+                raise ConfigError(f"line {n}: episode index {r.index!r} is not in this run",
+                                  source=str(log_file))
+            if r.kept and not (r.file and Path(r.file).name and (out / Path(r.file).name).exists()):
+                continue                 # logged as kept, but its file is gone: run it again
+            done[r.index] = r
+    for i in range(config.episodes):
+        if i in done:
+            continue
+        f = inside(out, recording_name(scene_name, config.seed + i), field="out")
+        if f.exists():                   # finished and renamed, killed before it was logged
+            done[i] = result_from_recording(f, config, i)
+            continue
+        partial = f.with_name(f.name + ".partial")
+        if partial.exists():             # the episode was cut short; it runs again from its seed
+            partial.unlink()
+    return done
+
+
+def _first_difference(a, b, path: str = "") -> str:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b)):
+            if a.get(k) != b.get(k):
+                return _first_difference(a.get(k), b.get(k), f"{path}.{k}" if path else k)
+    return f"{path}: was {a!r}, now {b!r}"
+
+
+def result_from_recording(path: Path, config: CollectConfig, index: int) -> EpisodeResult:
+    """The result of an episode whose recording was finished but not logged (the run was killed in
+    between), from the recording's own outcome record."""
+    from parkpilot.errors import RecordingError
+    from parkpilot.recording import EpisodeReader
+    try:
+        reader = EpisodeReader(path)
+    except RecordingError as exc:
+        raise ConfigError(f"cannot resume: {exc}", source=str(path)) from None
+    o = reader.outcome or {}
+    frames = sum(n for t, n in reader.topics().items() if t.startswith("/camera/"))
+    target = reader.metadata.target_slot
+    return EpisodeResult(
+        index=index, seed=config.seed + index, range=distance_class(config, index),
+        outcome=str(o.get("outcome", "")), success=bool(o.get("success")), accepted=bool(o.get("accepted")),
+        position_error_m=float(o.get("position_error_m") or 0.0),
+        heading_error_deg=float(o.get("heading_error_deg") or 0.0), sim_s=float(o.get("t") or 0.0),
+        wall_s=0.0, ticks=reader.ticks, frames=frames, bytes=path.stat().st_size, file=str(path), kept=True,
+        target=f"{target.get('row', '')}{target.get('index', '')}", detail=str(o.get("detail", "")),
+        collision=o.get("collision"), replans=int(o.get("replans") or 0))
+
+
+class RunLog:
+    """collect_config.toml, episodes.jsonl and summary.json of one run folder, kept current."""
+
+    def __init__(self, out: Path, config: CollectConfig, done: dict[int, EpisodeResult]):
+        self.out, self.config = out, config
+        self.results: dict[int, EpisodeResult] = dict(done)
+        self.resumed_from = len(done)
+        self.t0 = time.perf_counter()
+
+    def start(self, resumed: bool) -> None:
+        if not resumed:
+            write_resolved_config(self.config, self.out / "collect_config.toml")
+        self._write(complete=False)
+
+    def add(self, result: EpisodeResult) -> None:
+        self.results[result.index] = result
+        self._write(complete=False)
+
+    def finish(self, wall: float) -> None:
+        self._write(complete=True, wall=wall)
+
+    def summary(self, *, complete: bool, wall: float | None = None) -> dict:
+        rs = [self.results[k] for k in sorted(self.results)]
+        wall = time.perf_counter() - self.t0 if wall is None else wall
+        return run_summary(self.config, rs, wall, complete=complete, resumed_with=self.resumed_from)
+
+    def _write(self, *, complete: bool, wall: float | None = None) -> None:
+        import json
+        rs = [self.results[k] for k in sorted(self.results)]
+        atomic_write_text(self.out / "episodes.jsonl", "".join(json.dumps(r.to_dict()) + "\n" for r in rs))
+        atomic_write_text(self.out / "summary.json",
+                          json.dumps(self.summary(complete=complete, wall=wall), indent=2) + "\n")
+
+
+def run_jobs(jobs: list[tuple[CollectConfig, int]], workers: int, progress: bool = True, *,
+             on_result: Callable[[int, EpisodeResult], None] | None = None
              ) -> tuple[list[EpisodeResult], float]:
     """Run (config, episode index) jobs, in `workers` spawned processes when > 1; returns the results in
-    the order of `jobs` and the wall time."""
+    the order of `jobs` and the wall time. `on_result(k, result)` is called in this process as each job
+    finishes. Worker processes die with this one (see _worker_init)."""
     t0 = time.perf_counter()
     done: dict[int, EpisodeResult] = {}
     bar = _bar(len(jobs), progress)
+
+    def finished(k: int, result: EpisodeResult) -> None:
+        done[k] = result
+        if on_result is not None:
+            on_result(k, result)
+        _tick_bar(bar, list(done.values()))
+
     try:
         if workers <= 1 or len(jobs) <= 1:
             for k, job in enumerate(jobs):
-                done[k] = _job(job)
-                _tick_bar(bar, list(done.values()))
+                finished(k, _job(job))
         else:
             ctx = mp.get_context("spawn")
             with single_threaded_workers(), ProcessPoolExecutor(
-                    max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_worker_init) as pool:
+                    max_workers=min(workers, len(jobs)), mp_context=ctx, initializer=_worker_init,
+                    initargs=(os.getpid(),)) as pool:
                 futures = {pool.submit(_job, job): k for k, job in enumerate(jobs)}
                 for f in as_completed(futures):
-                    done[futures[f]] = f.result()
-                    _tick_bar(bar, list(done.values()))
+                    finished(futures[f], f.result())
     finally:
         if bar is not None:
             bar.close()
@@ -286,10 +462,41 @@ def run_jobs(jobs: list[tuple[CollectConfig, int]], workers: int, progress: bool
     return results, time.perf_counter() - t0
 
 
-def _worker_init() -> None:
+def _worker_init(parent_pid: int | None = None) -> None:
+    """In each worker process: die with the parent. On Linux the kernel sends SIGKILL when the parent
+    exits (prctl PR_SET_PDEATHSIG); everywhere a watchdog thread exits when the parent pid changes
+    (the worker was re-parented). A killed `collect` therefore leaves no worker running."""
+    if parent_pid is not None:
+        _die_with_parent(parent_pid)
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+
+
+PR_SET_PDEATHSIG = 1
+WATCHDOG_PERIOD_S = 0.5
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    import signal
+    import threading
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass                               # the watchdog below still covers it
+    if os.getppid() != parent_pid:             # the parent died before the prctl took effect
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(WATCHDOG_PERIOD_S)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
 
 
 @contextlib.contextmanager
@@ -332,6 +539,18 @@ def _tick_bar(bar, results: list[EpisodeResult]) -> None:
     col = sum(r.outcome == Outcome.COLLISION.value for r in results)
     bar.set_postfix_str(f"success {ok}/{n} accepted {acc} collisions {col}", refresh=False)
     bar.update(1)
+
+
+def run_summary(config: CollectConfig, results: list[EpisodeResult], wall_s: float, *, complete: bool = True,
+                resumed_with: int = 0) -> dict:
+    """summarize() plus what the run was (what `parkpilot collect` prints and writes to summary.json).
+    `resumed_with`: episodes taken over from the killed run this one resumed (their wall time is not
+    in wall_s)."""
+    s = summarize(results, wall_s, config.workers)
+    s.update({"scene": config.scene, "range": config.range, "seed": config.seed, "out": config.out,
+              "cameras": config.cameras, "planned_episodes": config.episodes, "complete": complete,
+              "resumed_with": resumed_with or None})
+    return s
 
 
 def summarize(results: list[EpisodeResult], wall_s: float, workers: int = 1) -> dict:

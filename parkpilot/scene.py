@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import math
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -20,9 +21,26 @@ from shapely.geometry import LineString, MultiLineString, Point, Polygon
 
 from parkpilot.errors import SceneError
 from parkpilot.geometry import rect_corners
+from parkpilot.paths import check_name
 from parkpilot.types import Slot
 
 SCHEMA_VERSION = 1
+
+# Limits (documented in the README, "Scenes"): far above any real lot, low enough that a hostile file
+# cannot make loading slow, huge or numerically meaningless.
+MAX_FILE_BYTES = 1024 * 1024          # the file
+MAX_DEPTH = 8                         # nesting of tables and arrays
+MAX_COORD_M = 10_000.0                # |x|, |y| of every point
+MAX_POINTS = 1000                     # points per polygon or centre-line
+MAX_ITEMS = {"rows": 100, "aisles": 200, "pillars": 500, "islands": 200, "entrances": 50, "roads": 200}
+MAX_SLOTS = 2000                      # over all rows (and per row)
+SLOT_WIDTH_M = (1.5, 10.0)
+SLOT_LENGTH_M = (3.0, 20.0)
+LANE_WIDTH_M = (2.5, 50.0)            # aisles, roads, entrances: a car (1.9 m) must fit
+HEIGHT_M = (0.01, 50.0)               # walls, pillars, islands
+SIZE_M = (0.05, 100.0)                # pillar sides
+MARKING_WIDTH_M = (0.01, 1.0)
+ANGLE_DEG = (-720.0, 720.0)
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 DEFAULT_SCENE = SCENES_DIR / "default.toml"
 
@@ -197,26 +215,37 @@ class _Reader:
             raise SceneError(f"expected a string, got {_tname(v)}", source=self.source, field=self._f(key))
         return v
 
-    def num(self, key: str, default: Any = None, *, positive: bool = False) -> float:
+    def num(self, key: str, default: Any = None, *, positive: bool = False,
+            bounds: tuple[float, float] | None = None, unit: str = "m") -> float:
         v = self._get(key, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise SceneError(f"expected a number, got {_tname(v)}", source=self.source, field=self._f(key))
+        if not _isnum(v):
+            raise SceneError(f"expected a finite number, got {_short(v) if _isnum_type(v) else _tname(v)}",
+                             source=self.source, field=self._f(key))
         if positive and v <= 0:
             raise SceneError(f"must be positive, got {v}", source=self.source, field=self._f(key))
+        if bounds is not None and not bounds[0] <= v <= bounds[1]:
+            raise SceneError(f"expected {bounds[0]:g}..{bounds[1]:g} {unit}, got {v:g}", source=self.source,
+                             field=self._f(key))
         return float(v)
 
-    def int(self, key: str, default: Any = None, *, positive: bool = False) -> int:
+    def int(self, key: str, default: Any = None, *, positive: bool = False, maximum: int | None = None) -> int:
         v = self._get(key, default)
         if isinstance(v, bool) or not isinstance(v, int):
             raise SceneError(f"expected an integer, got {_tname(v)}", source=self.source, field=self._f(key))
         if positive and v <= 0:
             raise SceneError(f"must be positive, got {v}", source=self.source, field=self._f(key))
+        if maximum is not None and v > maximum:
+            raise SceneError(f"at most {maximum}, got {v}", source=self.source, field=self._f(key))
         return v
 
     def point(self, key: str, default: Any = None) -> tuple[float, float]:
         v = self._get(key, default)
         if not (isinstance(v, list) and len(v) == 2 and all(_isnum(c) for c in v)):
-            raise SceneError(f"expected [x, y] in metres, got {v!r}", source=self.source, field=self._f(key))
+            raise SceneError(f"expected [x, y] in metres, got {_short(v)}", source=self.source,
+                             field=self._f(key))
+        if max(abs(v[0]), abs(v[1])) > MAX_COORD_M:
+            raise SceneError(f"coordinates must lie within +-{MAX_COORD_M:g} m, got {_short(v)}",
+                             source=self.source, field=self._f(key))
         return (float(v[0]), float(v[1]))
 
     def points(self, key: str, min_points: int) -> np.ndarray:
@@ -228,6 +257,12 @@ class _Reader:
         if len(v) < min_points:
             raise SceneError(f"expected at least {min_points} points, got {len(v)}",
                              source=self.source, field=self._f(key))
+        if len(v) > MAX_POINTS:
+            raise SceneError(f"at most {MAX_POINTS} points, got {len(v)}", source=self.source,
+                             field=self._f(key))
+        if any(abs(c) > MAX_COORD_M for p in v for c in p):
+            raise SceneError(f"coordinates must lie within +-{MAX_COORD_M:g} m", source=self.source,
+                             field=self._f(key))
         return np.asarray(v, dtype=float)
 
     def tables(self, key: str) -> list["_Reader"]:
@@ -235,6 +270,9 @@ class _Reader:
         if not isinstance(v, list):
             raise SceneError(f"expected an array of tables ([[{self._f(key)}]]), got {_tname(v)}",
                              source=self.source, field=self._f(key))
+        limit = MAX_ITEMS.get(key)
+        if limit is not None and len(v) > limit:
+            raise SceneError(f"at most {limit} entries, got {len(v)}", source=self.source, field=self._f(key))
         return [_Reader(item, f"{self._f(key)}[{i}]", self.source) for i, item in enumerate(v)]
 
     def sub(self, key: str) -> "_Reader":
@@ -250,8 +288,37 @@ class _Reader:
 _REQUIRED = object()
 
 
+def _short(v: Any) -> str:
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _depth(v: Any, limit: int, level: int = 0) -> int:
+    """Nesting depth of parsed TOML data, stopping once past `limit` (iterative: no recursion limit)."""
+    deepest, stack = 0, [(v, 0)]
+    while stack:
+        item, d = stack.pop()
+        deepest = max(deepest, d)
+        if deepest > limit:
+            return deepest
+        if isinstance(item, dict):
+            stack.extend((x, d + 1) for x in item.values())
+        elif isinstance(item, list):
+            stack.extend((x, d + 1) for x in item)
+    return deepest
+
+
+def _isnum_type(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
 def _isnum(v: Any) -> bool:
-    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    """A finite number (an integer too large for a float is not: math.isfinite would overflow)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    if isinstance(v, int):
+        return abs(v) <= 1e300
+    return math.isfinite(v)
 
 
 def _tname(v: Any) -> str:
@@ -264,6 +331,11 @@ def load_scene(path: str | Path) -> Scene:
     p = Path(path)
     source = str(path)
     try:
+        if p.exists() and not p.is_file():       # a FIFO would block, a device never end
+            raise SceneError("not a regular file", source=source)
+        if p.exists() and p.stat().st_size > MAX_FILE_BYTES:
+            raise SceneError(f"larger than {MAX_FILE_BYTES // 1024} KiB; a scene file is far smaller",
+                             source=source)
         text = p.read_text()
     except FileNotFoundError:
         raise SceneError("file not found", source=source) from None
@@ -273,13 +345,35 @@ def load_scene(path: str | Path) -> Scene:
 
 
 def parse_scene(text: str, source: str = "<scene>") -> Scene:
+    if not isinstance(text, str):
+        raise SceneError(f"expected scene text, got {type(text).__name__}", source=source)
+    if len(text.encode("utf-8", "surrogatepass")) > MAX_FILE_BYTES:
+        raise SceneError(f"larger than {MAX_FILE_BYTES // 1024} KiB; a scene file is far smaller", source=source)
+    # warnings of the geometry libraries (shapely, numpy) must not reach the user as extra lines: a
+    # numeric one means the scene is degenerate and becomes the error; others are dropped
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        scene = _parse_scene(text, source)
+    numeric = [w for w in caught if issubclass(w.category, RuntimeWarning)]
+    if numeric:
+        raise SceneError(f"the geometry cannot be computed reliably ({str(numeric[0].message)[:80]})",
+                         source=source)
+    return scene
+
+
+def _parse_scene(text: str, source: str) -> Scene:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"not valid TOML ({exc})", source=source) from None
+        raise SceneError(f"not valid TOML ({str(exc)[:120]})", source=source) from None
+    except RecursionError:
+        raise SceneError(f"not valid TOML (nested deeper than {MAX_DEPTH} levels)", source=source) from None
+    if _depth(data, MAX_DEPTH) > MAX_DEPTH:
+        raise SceneError(f"tables and arrays nested deeper than {MAX_DEPTH} levels", source=source)
     root = _Reader(data, "", source)
     meta = root.sub("scene")
     name = meta.str("name", _REQUIRED)
+    check_name(name, error=SceneError, source=source, field="scene.name")   # it becomes a file name
     version = meta.int("schema_version", _REQUIRED)
     if version != SCHEMA_VERSION:
         raise SceneError(f"unsupported schema_version {version} (this parkpilot reads {SCHEMA_VERSION})",
@@ -289,49 +383,57 @@ def parse_scene(text: str, source: str = "<scene>") -> Scene:
 
     lot = root.sub("lot")
     boundary = lot.points("boundary", 3)
-    wall_height = lot.num("wall_height", 2.5, positive=True)
-    marking_width = lot.num("marking_width", 0.12, positive=True)
+    wall_height = lot.num("wall_height", 2.5, positive=True, bounds=HEIGHT_M)
+    marking_width = lot.num("marking_width", 0.12, positive=True, bounds=MARKING_WIDTH_M)
     rows: list[Row] = []
     for r in lot.tables("rows"):
-        heading = math.radians(r.num("heading_deg", _REQUIRED))
-        along_deg = r.num("along_deg", math.degrees(heading) + 90.0)
+        heading = math.radians(r.num("heading_deg", _REQUIRED, bounds=ANGLE_DEG, unit="deg"))
+        along_deg = r.num("along_deg", math.degrees(heading) + 90.0, bounds=ANGLE_DEG, unit="deg")
         markings = r.str("markings", "lines")
         if markings not in ("lines", "none"):
             raise SceneError(f"expected 'lines' or 'none', got {markings!r}", source=source,
                              field=f"{r.path}.markings")
         rows.append(Row(r.str("name", _REQUIRED), r.point("first_center", _REQUIRED), heading,
-                        math.radians(along_deg), r.int("count", _REQUIRED, positive=True),
-                        r.num("slot_width", _REQUIRED, positive=True),
-                        r.num("slot_length", _REQUIRED, positive=True), markings))
+                        math.radians(along_deg), r.int("count", _REQUIRED, positive=True, maximum=MAX_SLOTS),
+                        r.num("slot_width", _REQUIRED, positive=True, bounds=SLOT_WIDTH_M),
+                        r.num("slot_length", _REQUIRED, positive=True, bounds=SLOT_LENGTH_M), markings))
         r.finish()
+        if sum(row.count for row in rows) > MAX_SLOTS:
+            raise SceneError(f"at most {MAX_SLOTS} slots in all rows together", source=source,
+                             field=f"{r.path}.count")
     aisles = []
     for a in lot.tables("aisles"):
         aisles.append(Polyline(a.str("name", _REQUIRED), a.points("points", 2),
-                               a.num("width", _REQUIRED, positive=True), "aisle"))
+                               a.num("width", _REQUIRED, positive=True, bounds=LANE_WIDTH_M), "aisle"))
         a.finish()
     pillars = []
     for i, pl in enumerate(lot.tables("pillars")):
         size = pl.point("size", _REQUIRED)
         if min(size) <= 0:
             raise SceneError(f"must be positive, got {list(size)}", source=source, field=f"{pl.path}.size")
+        if not all(SIZE_M[0] <= v <= SIZE_M[1] for v in size):
+            raise SceneError(f"expected sides of {SIZE_M[0]:g}..{SIZE_M[1]:g} m, got {list(size)}",
+                             source=source, field=f"{pl.path}.size")
         pillars.append(Pillar(pl.str("name", f"pillar{i}"), pl.point("center", _REQUIRED), size,
-                              math.radians(pl.num("yaw_deg", 0.0)), pl.num("height", 3.0, positive=True)))
+                              math.radians(pl.num("yaw_deg", 0.0, bounds=ANGLE_DEG, unit="deg")),
+                              pl.num("height", 3.0, positive=True, bounds=HEIGHT_M)))
         pl.finish()
     islands = []
     for i, isl in enumerate(lot.tables("islands")):
         islands.append(Island(isl.str("name", f"island{i}"), isl.points("polygon", 3),
-                              isl.num("height", 0.15, positive=True)))
+                              isl.num("height", 0.15, positive=True, bounds=HEIGHT_M)))
         isl.finish()
     entrances = []
     for e in lot.tables("entrances"):
         entrances.append(Entrance(e.str("name", _REQUIRED), e.point("position", _REQUIRED),
-                                  e.num("width", _REQUIRED, positive=True), e.str("road", _REQUIRED)))
+                                  e.num("width", _REQUIRED, positive=True, bounds=LANE_WIDTH_M),
+                                  e.str("road", _REQUIRED)))
         e.finish()
     lot.finish()
     roads = []
     for rd in root.tables("roads"):
         roads.append(Polyline(rd.str("name", _REQUIRED), rd.points("points", 2),
-                              rd.num("width", _REQUIRED, positive=True), "road"))
+                              rd.num("width", _REQUIRED, positive=True, bounds=LANE_WIDTH_M), "road"))
         rd.finish()
     root.finish()
 

@@ -22,3 +22,19 @@ def default_scene():
 def compact_scene():
     from parkpilot.scene import load_scene
     return load_scene(ROOT / "scenes" / "compact.toml")
+
+
+@pytest.fixture(scope="session")
+def learning_recordings(tmp_path_factory):
+    """Two short expert recordings with cameras (8 s and 12 s of driving, ended by the judge's time-out),
+    shared by the learning tests: cheap (~3 s) and real (the collection runner wrote them)."""
+    from parkpilot.collection import CollectConfig, run_episode
+    from parkpilot.evaluation.outcome import JudgeConfig
+    out = tmp_path_factory.mktemp("learning_recordings")
+    for i, timeout in enumerate((8.0, 12.0)):
+        cfg = CollectConfig(scene=str(ROOT / "scenes" / "default.toml"), episodes=2, range="short", seed=3,
+                            out=str(out), keep_all=True, judge=JudgeConfig(timeout_s=timeout))
+        run_episode(cfg, i)
+    files = sorted(out.glob("*.mcap"))
+    assert len(files) == 2
+    return files

@@ -29,18 +29,8 @@ CONTRACT = {"images": (torch.uint8, None), "intrinsics": (torch.float32, (4, 3, 
 
 
 @pytest.fixture(scope="session")
-def recordings(tmp_path_factory):
-    """Two short expert episodes (8 s and 12 s of driving, ended by the judge's time-out) in one folder."""
-    from parkpilot.collection import CollectConfig, run_episode
-    from parkpilot.evaluation.outcome import JudgeConfig
-    out = tmp_path_factory.mktemp("learning_recordings")
-    for i, timeout in enumerate((8.0, 12.0)):
-        cfg = CollectConfig(scene=str(ROOT / "scenes" / "default.toml"), episodes=2, range="short", seed=3,
-                            out=str(out), keep_all=True, judge=JudgeConfig(timeout_s=timeout))
-        run_episode(cfg, i)
-    files = sorted(out.glob("*.mcap"))
-    assert len(files) == 2
-    return files
+def recordings(learning_recordings):
+    return learning_recordings
 
 
 @pytest.fixture(scope="session")

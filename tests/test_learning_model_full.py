@@ -88,8 +88,10 @@ def test_describe_generates_and_memorises(tokenizer):
                                                             intermediate=64, max_answer_tokens=40)), tokenizer)
     b = batch(1)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-2)
-    for _ in range(70):
+    for _ in range(400):            # until memorised (the count depends on numerics, the goal does not)
         out, _ = model(b, model.new_memory(1), answers=[TEXTS[0]])
+        if out["lm_loss"].item() < 1e-3:
+            break
         opt.zero_grad()
         out["lm_loss"].backward()
         opt.step()

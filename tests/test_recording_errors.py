@@ -87,8 +87,10 @@ def test_bit_flipped_file_exit_2(tmp_path, capsys):
 
 
 def write_other_version(path: Path, version: str) -> None:
+    from parkpilot.recording.metadata import with_checksum
     record = synthetic_metadata().to_record()
     record["schema_version"] = version
+    record = with_checksum(record)          # as that version's writer would have stored it
     with open(path, "wb") as f:
         w = new_mcap_writer(f)
         w.start(profile="", library=LIBRARY)

@@ -27,6 +27,7 @@ from parkpilot.errors import RecordingError
 from parkpilot.evaluation.outcome import JudgeConfig, Judgement, Outcome, judge, slot_errors
 from parkpilot.geometry import Pose2
 from parkpilot.loop import DriveLoop, Tick
+from parkpilot.paths import inside
 from parkpilot.scene import DEFAULT_SCENE, Scene, load_scene
 from parkpilot.types import Gear, VehicleParams
 
@@ -116,6 +117,23 @@ class SaveResult:
     error: bool = False
 
 
+class GuardedRecorder:
+    """What the drive loop records through: passes each tick to the EpisodeWriter and, if the disk fails,
+    reports it once and records nothing more, so the tick (and the driving) goes on."""
+
+    def __init__(self, writer, on_error):
+        self.writer, self.on_error = writer, on_error
+
+    def write_tick(self, *args, **kwargs) -> None:
+        if self.writer is None:
+            return
+        try:
+            self.writer.write_tick(*args, **kwargs)
+        except (RecordingError, OSError) as exc:
+            self.writer = None
+            self.on_error(exc)
+
+
 class DriveSession:
     """State machine of one episode at a time: "driving" -> ("ended") -> saved / discarded -> next."""
 
@@ -183,17 +201,18 @@ class DriveSession:
         self.camera_seq = 0                  # bumps when a new camera set arrives
         self._pending_keys: list = []
         self.writer = self._open_writer()
-        self.loop = DriveLoop(self.vehicle, self.estimator, self.driver, recorder=self.writer,
+        recorder = None if self.writer is None else GuardedRecorder(self.writer, self._recording_failed)
+        self.loop = DriveLoop(self.vehicle, self.estimator, self.driver, recorder=recorder,
                               mode=KEYBOARD_MODE, goal=self.episode.target)
 
     def _episode_path(self) -> Path:
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
         base = f"{self.scene.name}_{stamp}_seed{self.seed}_ep{self.index + 1:03d}"
-        path = self.out_dir / f"{base}.mcap"
+        path = inside(self.out_dir, f"{base}.mcap", field="out")
         k = 1
         while path.exists() or path.with_name(path.name + ".partial").exists():
             k += 1
-            path = self.out_dir / f"{base}_{k}.mcap"
+            path = inside(self.out_dir, f"{base}_{k}.mcap", field="out")
         return path
 
     def metadata(self):
@@ -262,10 +281,8 @@ class DriveSession:
         keys, self._pending_keys = self._pending_keys, []
         try:
             tick = self.loop.step(keys)
-        except RecordingError as exc:
-            # the disk went away mid-episode: keep driving, keep the .partial, say so loudly
-            self.say("error", f"RECORDING STOPPED: {exc}")
-            self._drop_writer(close=True)
+        except RecordingError as exc:        # GuardedRecorder catches these; kept as a last guard
+            self._recording_failed(exc)
             return None
         self.last = tick
         self.ticks += 1
@@ -378,6 +395,18 @@ class DriveSession:
             return SaveResult(False, None, f"SAVE FAILED: {exc}", j, error=True)
         self.saved.append(path)
         return SaveResult(True, path, f"saved episode {self.index + 1}: {path.name} ({j.outcome.value})", j)
+
+    def _recording_failed(self, exc: BaseException) -> None:
+        """The disk failed mid-episode (full, removed, read-only): stop recording this episode, keep its
+        .partial for `recordings recover`, say so in red, drive on. The next episode tries again."""
+        partial = getattr(self.writer, "partial_path", None)
+        self.record_error = str(exc)
+        self.loop.recorder = None
+        self._drop_writer(close=True)
+        kept = f"; {partial.name} kept for `parkpilot recordings recover`" if partial is not None and \
+            partial.exists() else ""
+        self.say("error", f"RECORDING STOPPED: {exc}{kept}; driving goes on, the next episode records "
+                          f"again")
 
     def _drop_writer(self, close: bool) -> None:
         writer, self.writer = self.writer, None

@@ -135,7 +135,25 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
                              f"thr {final.throttle:.2f}  brk {final.brake:.2f}")
             writer.write(compose_frame(img, latest, cams_order, thumb, lines))
             frames += 1
-    finally:
+    except BaseException:
         writer.release()
+        out.unlink(missing_ok=True)
+        raise
+    writer.release()
+    _check_written(out, frames)
     return {"video": str(out), "frames": frames, "fps": fps, "size": [frame_w, size[1]],
             "ground_truth": has_truth, "bytes": out.stat().st_size if out.exists() else 0}
+
+
+def _check_written(out: Path, frames: int) -> None:
+    """OpenCV's writer reports no write errors (a full disk leaves a broken file behind): read the file
+    back and count its frames; a file that does not hold them all is removed and reported."""
+    cap = cv2.VideoCapture(str(out))
+    try:
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else -1
+    finally:
+        cap.release()
+    if frames and n != frames:
+        out.unlink(missing_ok=True)
+        raise ConfigError(f"the video could not be written completely (reads back {max(n, 0)} of {frames} "
+                          f"frames; disk full?); removed it", source=str(out))

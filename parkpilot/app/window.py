@@ -184,11 +184,13 @@ class DriveApp:
         elif name == "c":
             self.show_cams = not self.show_cams
         elif name == "f12":
-            path = Path(self.session.out_dir) / f"screenshot_{time.strftime('%Y%m%d-%H%M%S')}.png"
+            from parkpilot.errors import ConfigError
+            from parkpilot.paths import inside
             try:
+                path = inside(self.session.out_dir, f"screenshot_{time.strftime('%Y%m%d-%H%M%S')}.png")
                 self.save_screenshot(path)
                 self.toast("ok", f"screenshot {path}")
-            except (OSError, self.pg.error) as exc:
+            except (OSError, ConfigError, self.pg.error) as exc:
                 self.toast("error", f"screenshot failed: {exc}")
 
     def _after_episode_change(self) -> None:

@@ -12,17 +12,18 @@ import json
 import sys
 from pathlib import Path
 
+from parkpilot.commands.drive import _int_in
 from parkpilot.scene import DEFAULT_SCENE
 
 
 def register(sub) -> None:
     p = sub.add_parser("collect", help="collect expert demonstrations headlessly")
     p.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene file (default: scenes/default.toml)")
-    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--episodes", type=_int_in(1, 1_000_000), default=10, help="episodes to run (default 10)")
     p.add_argument("--range", choices=("short", "long", "mixed"), default="mixed",
                    help="start distance class; mixed alternates short and long")
-    p.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED+i")
-    p.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    p.add_argument("--seed", type=_int_in(0, 2**63 - 1), default=0, help="episode i uses seed SEED+i")
+    p.add_argument("--workers", type=_int_in(1, 256), default=1, help="parallel worker processes")
     p.add_argument("--out", default="recordings/expert", help="output folder")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object (last line)")
     p.add_argument("--keep-all", action="store_true",
@@ -33,27 +34,24 @@ def register(sub) -> None:
     p.add_argument("--park", choices=("reverse", "forward", "either"), default="reverse",
                    help="reverse into the slot (default), nose in, or whichever is shorter")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--resume", action="store_true",
+                   help="continue a killed run in the same --out folder with the same options: finished "
+                        "episodes are kept, the rest run (again)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from parkpilot.collection import CollectConfig, collect, summarize, write_resolved_config
+    from parkpilot.collection import CollectConfig, collect, run_summary
 
     config = CollectConfig(scene=args.scene, episodes=args.episodes, range=args.range, seed=args.seed,
                            workers=args.workers, out=args.out, keep_all=args.keep_all,
                            cameras=not args.no_cameras, record=not args.no_record, park=args.park)
-    results, wall = collect(config, progress=not args.quiet)
-    summary = summarize(results, wall, config.workers)
-    summary.update({"scene": args.scene, "range": args.range, "seed": args.seed, "out": args.out,
-                    "cameras": config.cameras})
-    out = Path(args.out)
-    if config.record:
-        out.mkdir(parents=True, exist_ok=True)
-        write_resolved_config(config, out / "collect_config.toml")
-        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        with open(out / "episodes.jsonl", "w") as f:
-            for r in results:
-                f.write(json.dumps(r.to_dict()) + "\n")
+    # with recording on, the config, episodes.jsonl and summary.json are written as episodes finish
+    results, wall = collect(config, progress=not args.quiet, log=config.record, resume=args.resume)
+    if config.record:        # the summary as the run log wrote it (with what a resumed run took over)
+        summary = json.loads((Path(args.out) / "summary.json").read_text())
+    else:
+        summary = run_summary(config, results, wall)
     print_summary(summary, file=sys.stdout)
     if args.json:
         print(json.dumps(summary))

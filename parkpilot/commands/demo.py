@@ -12,6 +12,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from parkpilot.commands.drive import _int_in
 from parkpilot.errors import ConfigError
 from parkpilot.scene import DEFAULT_SCENE
 
@@ -27,10 +28,10 @@ def register(sub) -> None:
     p = sub.add_parser("demo", help="collect a few expert episodes and plot their paths")
     p.add_argument("--out", default="demo_out", help="output folder (recordings, summary, demo_paths.png)")
     p.add_argument("--scene", default=str(DEFAULT_SCENE))
-    p.add_argument("--short", type=int, default=3, help="short-range episodes")
-    p.add_argument("--long", type=int, default=1, help="long-range episodes")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--short", type=_int_in(0, 1000), default=3, help="short-range episodes")
+    p.add_argument("--long", type=_int_in(0, 1000), default=1, help="long-range episodes")
+    p.add_argument("--seed", type=_int_in(0, 2**63 - 1), default=0)
+    p.add_argument("--workers", type=_int_in(1, 256), default=2)
     p.add_argument("--no-cameras", action="store_true")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object (last line)")
     p.set_defaults(func=run)
@@ -57,11 +58,14 @@ def run(args) -> int:
     from parkpilot.collection import CollectConfig, collect, summarize, write_resolved_config
     from parkpilot.scene import load_scene
 
-    out = Path(args.out)
+    from parkpilot.paths import output_dir
     scene = load_scene(args.scene)
+    out = Path(args.out)
+    output_dir(out, field="--out")
     if args.short <= 0 and args.long <= 0:
         raise ConfigError("nothing to run: --short and --long are both 0", field="short")
     run_dir = _fresh_dir(out / "recordings")
+    output_dir(run_dir, field="--out")
     results = []
     wall = 0.0
     configs = []
@@ -102,7 +106,7 @@ def run(args) -> int:
 def _fresh_dir(base: Path) -> Path:
     """base, or base-2, base-3, ... : never write into a folder that already holds recordings."""
     p, k = base, 1
-    while p.exists() and any(p.iterdir()):
+    while p.exists() and (not p.is_dir() or any(p.iterdir())):
         k += 1
         p = base.with_name(f"{base.name}-{k}")
     p.mkdir(parents=True, exist_ok=True)

@@ -49,7 +49,12 @@ def run(args: argparse.Namespace) -> int:
     from parkpilot.app.session import DriveOptions, DriveSession
     from parkpilot.app.window import AppConfig, DriveApp
 
+    from parkpilot.paths import output_dir, output_file
     w, h = _size(args.size)
+    if not args.no_record:
+        output_dir(args.out, field="--out")          # one line and exit 2 before any window opens
+    if args.screenshot:
+        output_file(args.screenshot, field="--screenshot", suffixes=(".png",))
     options = DriveOptions(scene=args.scene, seed=args.seed, range=args.range, out=args.out,
                            record=not args.no_record, keep_only_accepted=args.keep_only_accepted,
                            jpeg_quality=args.jpeg_quality)

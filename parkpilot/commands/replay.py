@@ -39,6 +39,9 @@ def run(args: argparse.Namespace) -> int:
 
     out: dict = {"file": args.file}
     rc = 0
+    if args.video:                 # checked before any work: the folder must take a new file
+        from parkpilot.paths import output_file
+        output_file(args.video, field="--video", suffixes=(".mp4", ".m4v", ".mov"))
     if args.check:
         report = check_determinism(args.file, tolerance_m=args.tolerance)
         out["check"] = report.to_dict()
@@ -61,6 +64,10 @@ def run(args: argparse.Namespace) -> int:
         verdict = "OK (deterministic)" if c["ok"] else "MISMATCH"
         print(f"{args.file}: {verdict} - {c['compared']}/{c['ticks']} ticks compared, largest pose difference "
               f"{c['max_position_diff_m']:.3g} m / {c['max_yaw_diff_rad']:.3g} rad, speed {c['max_speed_diff_mps']:.3g} m/s"
+              + (f", other fields {c['max_other_diff']:.3g}" if c["max_other_diff"] else "")
+              + (f", times differ in {c['time_diffs']} ticks" if c["time_diffs"] else "")
+              + (f"; {c['uncompared_ticks']} ticks have no ground truth to compare (first: tick "
+                 f"{c['first_uncompared_tick']})" if c["uncompared_ticks"] else "")
               + (f", first difference at tick {c['first_diff_tick']}" if c["first_diff_tick"] is not None else "")
               + (f"; sensor samples differ in {c['sensor_mismatches']} ticks" if c["sensor_mismatches"] else ""))
     if "play" in out:

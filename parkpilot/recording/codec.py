@@ -38,6 +38,7 @@ EGO = "/estimation/ego_state"
 COMMAND_PREFIX = "/command/"
 FINAL_COMMAND = "/command/final"
 MODE = "/supervisor/mode"
+SUPERVISOR_EVENTS = "/supervisor/events"   # schema 1.1: mode changes, refusals, takeovers, with reasons
 KEYS = "/input/keys"
 GROUND_TRUTH = "/ground_truth/vehicle"   # simulator truth: labels/metrics only, never a driver input
 
@@ -175,6 +176,13 @@ def encode_mode(mode: str, t: float) -> dict:
     return {"timestamp": stamp(t), "t": t, "mode": str(mode)}
 
 
+def encode_supervisor_event(e: dict) -> dict:
+    """A SupervisorEvent.to_dict(): {t, kind, from, to, reasons}."""
+    t = float(e["t"])
+    return {"timestamp": stamp(t), "t": t, "kind": str(e["kind"]), "from": str(e["from"]),
+            "to": str(e["to"]), "reasons": [str(r) for r in e.get("reasons", ())]}
+
+
 def encode_key(k: KeyEvent) -> dict:
     return {"timestamp": stamp(k.t), "t": k.t, "key": str(k.key), "down": bool(k.down)}
 
@@ -220,6 +228,8 @@ _DECODERS: dict[str, Callable[[dict], Any]] = {
     "parkpilot.Command": lambda d: Command(_f(d["steering_wheel_angle"]), _f(d["throttle"]),
                                            _f(d["brake"]), Gear(d["gear"])),
     "parkpilot.SupervisorMode": lambda d: str(d["mode"]),
+    "parkpilot.SupervisorEvent": lambda d: {"t": float(d["t"]), "kind": str(d["kind"]), "from": str(d["from"]),
+                                            "to": str(d["to"]), "reasons": [str(r) for r in d["reasons"]]},
     "parkpilot.KeyEvent": lambda d: KeyEvent(float(d["t"]), str(d["key"]), bool(d["down"])),
     "parkpilot.VehicleTruth": lambda d: VehicleTruth(
         float(d["t"]), _f(d["x"]), _f(d["y"]), _f(d["yaw"]), _f(d["v"]), _f(d["yaw_rate"]),
@@ -254,24 +264,43 @@ _TIME = {"type": "object", "title": "time", "description": "Foxglove timestamp o
          "properties": {"sec": {"type": "integer", "minimum": 0},
                         "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}}}
 _T = {"type": "number", "description": "time of validity, monotonic seconds (exact float)"}
-# Foxglove's JSON-schema reader takes one "type" string per field and no nested arrays; nullable
-# numbers are declared "number" (a null value is still valid JSON and reads as missing)
-_NUM = {"type": "number", "description": "null where the value was not finite"}
-_VEC3 = {"type": "object", "properties": {k: _NUM for k in "xyz"}}
+# Nullable numbers. Foxglove's JSON-schema reader (mcap-support parseJsonSchema) takes one "type"
+# string per field and rejects ["number", "null"]; a JSON-Schema validator must still learn that null
+# is allowed. Both are served by draft-07 semantics (declared in "$schema"): a "$ref" overrides its
+# sibling keywords, so validators check the referenced definition (number or null, with the meaning
+# of null), while Foxglove, which ignores "$ref", reads the sibling "type": "number".
+JSON_SCHEMA_DIALECT = "http://json-schema.org/draft-07/schema#"
+_NULLABLE_DEFS = {
+    "number_or_null": {"type": ["number", "null"],
+                       "description": "null: the value was not finite (unknown)"},
+    "range_or_null": {"type": ["number", "null"],
+                      "description": "null: no echo (nothing within the sensor's range; reads as inf)"},
+    "pose_or_null": {"type": ["number", "null"],
+                     "description": "null: no estimate yet (before the estimator's first fix; reads as nan)"},
+    "time_or_null": {"type": ["number", "null"], "description": "null: this tick had no sensor bundle"},
+}
+
+
+def _nullable(kind: str, description: str) -> dict:
+    return {"type": "number", "$ref": f"#/definitions/{kind}", "description": description}
+
+
+_NUM = _nullable("number_or_null", "null where the value was not finite")
+_POSE = _nullable("pose_or_null", "null before the estimator's first fix")
+_VEC3 = {"type": "object", "properties": {k: _NUM for k in "xyz"}, "required": list("xyz")}
 _GEAR = {"type": "string", "enum": [g.value for g in Gear]}
 
 
 def _obj(name: str, description: str, **props: Any) -> dict:
     props = {"timestamp": _TIME, "t": _T, **props}
-    return {"title": name, "description": description, "type": "object", "properties": props,
-            "required": list(props)}
+    return {"$schema": JSON_SCHEMA_DIALECT, "title": name, "description": description, "type": "object",
+            "properties": props, "required": list(props), "definitions": _NULLABLE_DEFS}
 
 
 _SCHEMAS: dict[str, dict] = {
     "parkpilot.Tick": _obj("parkpilot.Tick", "Written last in each tick; commits the tick's messages.",
                            index={"type": "integer", "minimum": 0},
-                           bundle_t={"type": "number",
-                                     "description": "SensorBundle.t; null: no bundle this tick"}),
+                           bundle_t=_nullable("time_or_null", "SensorBundle.t; null: no bundle this tick")),
     "parkpilot.ImuSample": _obj("parkpilot.ImuSample", "IMU: specific force (m/s^2) and angular rate "
                                 "(rad/s) in the ego frame", accel=_VEC3, gyro=_VEC3),
     "parkpilot.WheelSpeedSample": _obj("parkpilot.WheelSpeedSample", "Signed wheel speed, m/s",
@@ -285,11 +314,12 @@ _SCHEMAS: dict[str, dict] = {
                                  "frame (m, rad) with 1-sigma accuracy", x=_NUM, y=_NUM, yaw=_NUM,
                                  sigma_xy=_NUM, sigma_yaw=_NUM),
     "parkpilot.UltrasonicSample": _obj("parkpilot.UltrasonicSample", "Ultrasonic ranges, m",
-                                       ranges={"type": "array", "items": {
-                                           "type": "number",
-                                           "description": "null = no echo (infinite range)"}}),
-    "parkpilot.EgoState": _obj("parkpilot.EgoState", "EKF estimate the drivers act on",
-                               x=_NUM, y=_NUM, yaw=_NUM, v=_NUM, yaw_rate=_NUM, accel=_NUM,
+                                       ranges={"type": "array", "description": "one range per sensor, "
+                                               "m; null = no echo", "items": _nullable(
+                                                   "range_or_null", "m; null = no echo (infinite range)")}),
+    "parkpilot.EgoState": _obj("parkpilot.EgoState", "EKF estimate the drivers act on (before the "
+                               "first fix the pose x, y, yaw is null: unknown)",
+                               x=_POSE, y=_POSE, yaw=_POSE, v=_NUM, yaw_rate=_NUM, accel=_NUM,
                                steering_wheel_angle=_NUM, wheel_angle=_NUM, throttle=_NUM, brake=_NUM,
                                gear=_GEAR,
                                cov={"type": "array", "items": _NUM,
@@ -303,6 +333,14 @@ _SCHEMAS: dict[str, dict] = {
                               steering_wheel_angle=_NUM, throttle=_NUM, brake=_NUM, gear=_GEAR),
     "parkpilot.SupervisorMode": _obj("parkpilot.SupervisorMode", "Supervisor mode this tick",
                                      mode={"type": "string"}),
+    "parkpilot.SupervisorEvent": _obj(
+        "parkpilot.SupervisorEvent", "A supervisor event (schema 1.1): a mode change, a refused engage "
+        "request, a takeover, a watchdog or emergency trigger, with its reasons",
+        kind={"type": "string", "description": "engage | engage_refused | disengage | takeover | "
+              "override_end | soft_stop | soft_stop_done | handback | emergency_stop | emergency_clear | fault"},
+        **{"from": {"type": "string", "description": "mode before"},
+           "to": {"type": "string", "description": "mode after (the same for a refusal or a fault)"}},
+        reasons={"type": "array", "items": {"type": "string"}}),
     "parkpilot.KeyEvent": _obj("parkpilot.KeyEvent", "Key press/release (pygame key name)",
                                key={"type": "string"}, down={"type": "boolean"}),
     "parkpilot.VehicleTruth": _obj("parkpilot.VehicleTruth", "SIMULATOR GROUND TRUTH: for labels, "
@@ -311,6 +349,7 @@ _SCHEMAS: dict[str, dict] = {
                                    wheel_angle=_NUM, steering_wheel_angle=_NUM, throttle=_NUM,
                                    brake=_NUM, gear=_GEAR),
     IMAGE_SCHEMA: {
+        "$schema": JSON_SCHEMA_DIALECT,
         "title": IMAGE_SCHEMA, "description": "A compressed image", "type": "object",
         "properties": {
             "timestamp": _TIME,
@@ -333,7 +372,7 @@ def schema_for_topic(topic: str) -> str:
              STEERING: "parkpilot.SteeringSample", PEDALS: "parkpilot.PedalSample",
              GEAR: "parkpilot.GearSample", GNSS: "parkpilot.GnssSample",
              ULTRASONIC: "parkpilot.UltrasonicSample", EGO: "parkpilot.EgoState",
-             MODE: "parkpilot.SupervisorMode", KEYS: "parkpilot.KeyEvent",
+             MODE: "parkpilot.SupervisorMode", SUPERVISOR_EVENTS: "parkpilot.SupervisorEvent", KEYS: "parkpilot.KeyEvent",
              GROUND_TRUTH: "parkpilot.VehicleTruth"}
     if topic in fixed:
         return fixed[topic]
@@ -345,4 +384,4 @@ def schema_for_topic(topic: str) -> str:
 
 
 # binascii.Error is a ValueError; listed so readers know base64 failures land there too
-PAYLOAD_ERRORS = (ValueError, KeyError, TypeError, LookupError, binascii.Error)
+PAYLOAD_ERRORS = (ValueError, KeyError, TypeError, LookupError, binascii.Error, RecursionError)

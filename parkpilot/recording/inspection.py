@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections import defaultdict
 from pathlib import Path
 
+from parkpilot.errors import RecordingError
 from parkpilot.recording import codec
 from parkpilot.recording.reader import EpisodeReader
 
@@ -13,8 +14,23 @@ from parkpilot.recording.reader import EpisodeReader
 def inspect_file(path: str | Path) -> dict:
     reader = EpisodeReader(path)
     times: dict[str, list[int]] = defaultdict(list)     # topic -> log times, ns, file order
-    for _schema, channel, message in reader.raw_messages():
+    stamps = unstamped = 0  # /tick messages so far (tick k's stamp carries sequence k); messages since
+    for _schema, channel, message in reader.raw_messages():     # raw_messages: sequences never go back
         times[channel.topic].append(message.log_time)
+        if message.sequence > stamps:
+            raise RecordingError(f"corrupt: a message of tick {message.sequence} where tick {stamps} was "
+                                 f"due (missing ticks)", source=str(reader.path), field=channel.topic)
+        if channel.topic == codec.TICK:
+            if message.sequence != stamps:
+                raise RecordingError(f"corrupt: tick {message.sequence} stamped twice", source=str(reader.path),
+                                     field=codec.TICK)
+            stamps += 1
+            unstamped = 0
+        else:
+            unstamped += 1
+    if unstamped:
+        raise RecordingError(f"corrupt: {unstamped} message(s) of tick {stamps} without a tick stamp at "
+                             f"the end of a finished file", source=str(reader.path))
 
     frames, rates, gaps = {}, {}, {}
     for topic in sorted(times):

@@ -8,6 +8,8 @@ every chunk, so a truncated or bit-flipped file is refused on open with a precis
 """
 from __future__ import annotations
 
+import os
+import stat
 import struct
 import zlib
 from dataclasses import dataclass
@@ -48,8 +50,16 @@ def _crc_range(f: BinaryIO, start: int, end: int) -> int:
 def open_recording(path: Path):
     """(size, binary file) of a recording to read, or a RecordingError saying why it cannot be opened."""
     try:
-        size = path.stat().st_size
-        return size, open(path, "rb")
+        st = path.stat()
+        if not stat.S_ISREG(st.st_mode):
+            # a FIFO or device would block or never end: refuse it before opening anything
+            kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file (FIFO, device or socket)"
+            raise RecordingError(f"cannot read a recording from {kind}", source=str(path))
+        f = open(path, "rb")
+        if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):     # swapped between stat and open
+            f.close()
+            raise RecordingError("not a regular file", source=str(path))
+        return st.st_size, f
     except FileNotFoundError:
         raise RecordingError("no such file", source=str(path)) from None
     except OSError as exc:

@@ -3,6 +3,7 @@ before trusting anything in it, and yields its contents back as parkpilot types.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -14,7 +15,8 @@ from parkpilot.recording import codec
 from parkpilot.recording.container import mcap_parse_errors
 from parkpilot.recording.integrity import FileLayout, check_finished_file
 from parkpilot.recording.metadata import (EPISODE_RECORD, OUTCOME_RECORD, RECOVERY_RECORD,
-                                          EpisodeMetadata, decode_json_record)
+                                          EpisodeMetadata, check_checksum, decode_json_record,
+                                          validate_outcome_record)
 from parkpilot.recording.records import CompressedFrame, RecordedMessage, Tick, TickStamp
 from parkpilot.recording.versioning import check_readable
 from parkpilot.types import SensorBundle
@@ -48,10 +50,14 @@ class EpisodeReader:
         self.outcome: dict | None = None
         end_time = ""
         if outcome is not None:
-            self.outcome = decode_json_record(outcome, "outcome", name=OUTCOME_RECORD, source=self._src)
+            self.outcome = validate_outcome_record(
+                outcome, decode_json_record(outcome, "outcome", name=OUTCOME_RECORD, source=self._src),
+                source=self._src)
             end_time = outcome.get("end_time", "")
         self.metadata = EpisodeMetadata.from_record(episode, source=self._src, end_time=end_time)
         recovery = records.get(RECOVERY_RECORD)
+        if recovery is not None:
+            check_checksum(recovery, name=RECOVERY_RECORD, source=self._src)
         self.recovery: dict | None = None if recovery is None else {
             k: _maybe_json(v) for k, v in recovery.items()}
         self._counts: dict[str, int] = {}
@@ -80,7 +86,16 @@ class EpisodeReader:
                 # chunk CRCs were already covered by the whole-file data CRC, unless it was absent
                 reader = NonSeekingReader(f, validate_crcs=not self.layout.data_crc_checked,
                                           record_size_limit=self.layout.size)
-                yield from reader.iter_messages(wanted, log_time_order=False)
+                last_seq = -1
+                for schema, channel, message in reader.iter_messages(wanted, log_time_order=False):
+                    # a tick's messages share its index as sequence, ticks in order: a swapped or
+                    # repeated chunk shows as a sequence going back
+                    if message.sequence < last_seq:
+                        raise RecordingError(
+                            f"corrupt: message of tick {message.sequence} after tick {last_seq} "
+                            f"(chunks out of order or repeated)", source=self._src, field=channel.topic)
+                    last_seq = message.sequence
+                    yield schema, channel, message
         except _PARSE_ERRORS as exc:
             raise RecordingError(f"corrupt: {exc}", source=self._src) from None
 
@@ -100,15 +115,37 @@ class EpisodeReader:
             yield RecordedMessage(channel.topic, t, message.sequence, value)
 
     def iter_ticks(self, *, decode_images: bool = True) -> Iterator[Tick]:
-        """Ticks as they were given to write_tick (each one complete: its /tick stamp came last)."""
-        pending: dict[int, _TickParts] = {}
+        """Ticks as they were given to write_tick (each one complete: its /tick stamp came last).
+
+        The content is checked as it is read: tick indices run 0, 1, 2, ... without a hole, repeat or
+        swap, every message belongs to the tick in progress, tick times are finite, >= 0 and never go
+        back, and no message is left without its tick stamp at the end. Any violation raises
+        RecordingError naming the tick."""
+        parts = _TickParts()
+        expected = 0
+        last_t = 0.0
         for msg in self.messages(decode_images=decode_images):
-            parts = pending.setdefault(msg.tick, _TickParts())
+            if msg.tick != expected:
+                raise RecordingError(f"corrupt: a message of tick {msg.tick} where tick {expected} was due "
+                                     f"(missing, repeated or swapped ticks)", source=self._src, field=msg.topic)
             if msg.topic == codec.TICK:
-                del pending[msg.tick]
-                yield parts.build(msg.value)
+                stamp = msg.value
+                if stamp.index != expected:
+                    raise RecordingError(f"corrupt: tick stamp says index {stamp.index}, expected {expected}",
+                                         source=self._src, field=codec.TICK)
+                if not (math.isfinite(stamp.t) and stamp.t >= last_t):
+                    raise RecordingError(f"corrupt: tick {expected} has time {stamp.t!r} (times must be "
+                                         f"finite, >= 0 and never go back; previous {last_t!r})",
+                                         source=self._src, field=codec.TICK)
+                last_t = stamp.t
+                expected += 1
+                yield parts.build(stamp)
+                parts = _TickParts()
             else:
                 parts.add(msg.topic, msg.value)
+        if parts.count:
+            raise RecordingError(f"corrupt: {parts.count} message(s) of tick {expected} without its tick "
+                                 f"stamp at the end of a finished file", source=self._src)
 
     def __enter__(self) -> "EpisodeReader":
         return self
@@ -130,8 +167,11 @@ class _TickParts:
         self.ego = self.final = self.mode = self.truth = None
         self.commands: dict = {}
         self.keys: list = []
+        self.events: list = []
+        self.count = 0
 
     def add(self, topic: str, value) -> None:
+        self.count += 1
         if topic in _TOPIC_TO_FIELD:
             self.sensors[_TOPIC_TO_FIELD[topic]].append(value)
             self.has_sensors = True
@@ -150,6 +190,8 @@ class _TickParts:
             self.keys.append(value)
         elif topic == codec.GROUND_TRUTH:
             self.truth = value
+        elif topic == codec.SUPERVISOR_EVENTS:
+            self.events.append(value)
 
     def build(self, stamp: TickStamp) -> Tick:
         bundle = None
@@ -157,7 +199,8 @@ class _TickParts:
             bundle = SensorBundle(t=stamp.t if stamp.bundle_t is None else stamp.bundle_t,
                                   cameras=self.cameras, **self.sensors)
         return Tick(index=stamp.index, t=stamp.t, bundle=bundle, ego=self.ego, commands=self.commands,
-                    final=self.final, mode=self.mode, truth=self.truth, keys=self.keys)
+                    final=self.final, mode=self.mode, truth=self.truth, keys=self.keys,
+                    events=self.events)
 
 
 def _maybe_json(text: str):

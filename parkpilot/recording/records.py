@@ -51,11 +51,13 @@ class Tick:
     mode: str | None = None
     truth: VehicleTruth | None = None
     keys: list[KeyEvent] = field(default_factory=list)
+    events: list[dict] = field(default_factory=list)     # /supervisor/events (schema 1.1; [] before)
 
     def write_kwargs(self) -> dict[str, Any]:
         """Arguments that re-record this tick: `writer.write_tick(**tick.write_kwargs())`."""
         return {"t": self.t, "bundle": self.bundle, "ego": self.ego, "commands": dict(self.commands),
-                "final": self.final, "mode": self.mode, "truth": self.truth, "keys": list(self.keys)}
+                "final": self.final, "mode": self.mode, "truth": self.truth, "keys": list(self.keys),
+                "events": list(self.events)}
 
 
 @dataclass(frozen=True, slots=True)

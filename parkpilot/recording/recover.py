@@ -8,6 +8,7 @@ fsynced, and renamed into place, and carries a `parkpilot.recovery` record sayin
 """
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -20,7 +21,8 @@ from parkpilot.recording import codec
 from parkpilot.recording.container import FLUSH_INTERVAL_S, LIBRARY, new_mcap_writer
 from parkpilot.recording.durable import move_into_place, sync_file
 from parkpilot.recording.integrity import MAGIC, open_recording
-from parkpilot.recording.metadata import EPISODE_RECORD, RECOVERY_RECORD, dumps
+from parkpilot.recording.metadata import (EPISODE_RECORD, RECOVERY_RECORD, EpisodeMetadata, dumps,
+                                          with_checksum)
 from parkpilot.recording.versioning import check_readable
 from parkpilot.recording.writer import PARTIAL_SUFFIX, utc_now
 
@@ -33,8 +35,8 @@ class RecoveryReport:
     kept_ticks: int
     dropped_messages: int        # read, but belonging to a tick whose stamp was lost
     dropped_bytes: int           # unreadable tail of the input
-    first_time: float | None     # first and last kept tick time, s
-    last_time: float | None
+    first_time: float | None     # first and last kept tick time, s: the exact float `t` of the
+    last_time: float | None      # /tick payload, equal to Tick.t as EpisodeReader reads it back
     lost_s_estimate: float       # recorded seconds lost at the tail (from the dropped bytes)
     stop_reason: str             # why reading stopped
     complete: bool               # the input was in fact a finished file (died before the rename)
@@ -89,13 +91,18 @@ class _Prefix:
     metadata: list[Metadata] = field(default_factory=list)
     kept: list[Message] = field(default_factory=list)        # messages of committed ticks
     pending: list[Message] = field(default_factory=list)     # messages of a tick never stamped
-    stamps: list[int] = field(default_factory=list)          # committed tick times, ns
+    stamps: list[float] = field(default_factory=list)        # committed tick times (exact `t`), s
     good_end: int = 0                                        # end of the last readable record
     complete: bool = False                                   # a Footer was read
     reason: str = ""
+    last_stamp_t: float = 0.0
 
 
 def _read_prefix(f, size: int) -> _Prefix:
+    """The readable prefix, checked for content as well as CRCs: a tick's messages carry its index as
+    sequence, indices run 0, 1, 2, ... (a hole, repeat or swap of chunks breaks that), every payload
+    decodes, and tick times are finite and never go back. The first violation ends the prefix there
+    (the tick in progress is dropped) and becomes the stop reason."""
     p = _Prefix()
     tick_channels: set[int] = set()
     scan = _scan(f, size)
@@ -105,7 +112,6 @@ def _read_prefix(f, size: int) -> _Prefix:
         except StopIteration as stop:
             p.reason = stop.value
             return p
-        p.good_end = end
         if isinstance(record, Schema):
             p.schemas[record.id] = record
         elif isinstance(record, Channel):
@@ -121,13 +127,44 @@ def _read_prefix(f, size: int) -> _Prefix:
             if record.channel_id not in p.channels:
                 p.reason = f"message on unknown channel {record.channel_id}"
                 return p
+            problem = _message_problem(p, record, record.channel_id in tick_channels)
+            if problem:
+                p.reason = f"content check: {problem}"
+                return p
             p.pending.append(record)
             if record.channel_id in tick_channels:        # the stamp commits its tick
                 p.kept.extend(p.pending)
                 p.pending.clear()
-                p.stamps.append(record.publish_time)
+                # the exact float `t` the reader gives back (publish_time is rounded to ns)
+                p.stamps.append(p.last_stamp_t)
         elif isinstance(record, Footer):
             p.complete = True
+        p.good_end = end
+
+
+def _message_problem(p: _Prefix, msg: Message, is_stamp: bool) -> str | None:
+    """Why `msg` cannot belong to the tick in progress (None: it can)."""
+    expected = len(p.stamps)
+    if msg.sequence != expected:
+        what = "repeated or out of order" if msg.sequence < expected else "missing"
+        return (f"a message of tick {msg.sequence} where tick {expected} was due ({what} ticks); "
+                f"kept ticks 0..{expected - 1}")
+    channel = p.channels[msg.channel_id]
+    schema = p.schemas.get(channel.schema_id)
+    if schema is None or not codec.known_schema(schema.name):
+        return None if not is_stamp else f"tick stamp on channel {channel.topic!r} without its schema"
+    try:
+        _t, value = codec.decode(schema.name, msg.data, decode_images=False)
+    except codec.PAYLOAD_ERRORS as exc:
+        return f"tick {expected}: bad {channel.topic} message ({type(exc).__name__}: {str(exc)[:80]})"
+    if is_stamp:
+        last = p.stamps[-1] if p.stamps else 0.0
+        if value.index != expected:
+            return f"tick stamp says index {value.index}, expected {expected}"
+        if not (math.isfinite(value.t) and value.t >= last):
+            return f"tick {expected} has time {value.t!r} (previous {last!r})"
+        p.last_stamp_t = value.t
+    return None
 
 
 def recover(partial_path: str | Path) -> RecoveryReport:
@@ -149,9 +186,14 @@ def recover(partial_path: str | Path) -> RecoveryReport:
         raise RecordingError(f"nothing to recover: no '{EPISODE_RECORD}' metadata in the readable part "
                              f"({p.good_end} of {size} bytes; stopped: {p.reason})", source=src)
     check_readable(episode.metadata.get("schema_version", ""), source=src)
+    try:          # metadata records carry no CRC in a .partial: their content is the check
+        EpisodeMetadata.from_record(dict(episode.metadata), source=src)
+    except RecordingError as exc:
+        raise RecordingError(f"nothing to recover: the '{EPISODE_RECORD}' metadata is damaged "
+                             f"({exc.field or ''}: {exc.message})", source=src) from None
 
-    first_t = p.stamps[0] / 1e9 if p.stamps else None
-    last_t = p.stamps[-1] / 1e9 if p.stamps else None
+    first_t = p.stamps[0] if p.stamps else None
+    last_t = p.stamps[-1] if p.stamps else None
     dropped_bytes = size - p.good_end
     duration = (last_t - first_t) if p.stamps else 0.0
     # the tail held data at about the average byte rate of what was kept
@@ -162,7 +204,24 @@ def recover(partial_path: str | Path) -> RecoveryReport:
                             dropped_bytes=dropped_bytes, first_time=first_t, last_time=last_t,
                             lost_s_estimate=lost_s, stop_reason=p.reason, complete=p.complete)
     _write_recovered(out, p, report)
+    _verify_recovered(out, report)
     return report
+
+
+def _verify_recovered(out: Path, report: RecoveryReport) -> None:
+    """The recovered file must pass the reader `inspect` uses, read whole (every tick, every payload),
+    before recover() reports success; otherwise it is removed again."""
+    from parkpilot.recording.inspection import inspect_file
+    from parkpilot.recording.reader import EpisodeReader
+    try:
+        inspect_file(out)
+        n = sum(1 for _ in EpisodeReader(out).iter_ticks(decode_images=True))
+        if n != report.kept_ticks:
+            raise RecordingError(f"holds {n} ticks, expected {report.kept_ticks}", source=str(out))
+    except RecordingError as exc:
+        out.unlink(missing_ok=True)
+        raise RecordingError(f"recovered file failed the reader's check, removed it: {exc.message}"
+                             + (f" ({exc.field})" if exc.field else ""), source=str(report.source)) from None
 
 
 def _write_recovered(out: Path, p: _Prefix, report: RecoveryReport) -> None:
@@ -175,7 +234,7 @@ def _write_recovered(out: Path, p: _Prefix, report: RecoveryReport) -> None:
                 writer.add_metadata(m.name, dict(m.metadata))
             record = {k: v if isinstance(v, str) else dumps(v) for k, v in report.to_dict().items()}
             record.update(source=report.source.name, out_path=report.out_path.name, recovered_at=utc_now())
-            writer.add_metadata(RECOVERY_RECORD, record)
+            writer.add_metadata(RECOVERY_RECORD, with_checksum(record))
             schema_ids: dict[int, int] = {}
             channel_ids: dict[int, int] = {}
             for msg in p.kept:

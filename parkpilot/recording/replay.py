@@ -42,8 +42,12 @@ class CheckReport:
     sensor_mismatches: int               # ticks whose re-simulated sensor samples differ (info only)
     collision_recorded: bool
     collision_resimulated: bool
-    tolerance_m: float
+    tolerance_m: float                   # for position (m), heading (rad), speed (m/s) and the rest
     ok: bool
+    max_other_diff: float = 0.0          # largest difference in yaw rate, accel, wheel/steering angle, pedals
+    time_diffs: int = 0                  # ticks whose re-simulated or recorded truth time differs
+    uncompared_ticks: int = 0            # ticks that could not be compared (no ground truth): never OK
+    first_uncompared_tick: int | None = None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -169,21 +173,38 @@ def check_determinism(path: str | Path, *, tolerance_m: float = DEFAULT_TOLERANC
     first_diff: int | None = None
     compared = mismatches = n = 0
     collided = False
+    uncompared: list[int] = []
+    max_other = 0.0
+    time_diffs = 0
     for tick in reader.iter_ticks(decode_images=False):
         n += 1
         bundle = vehicle.read()
         collided = collided or bool(vehicle.new_collisions)
         rec = tick.truth
-        if rec is not None:
+        if rec is None:
+            uncompared.append(tick.index)            # a tick without ground truth cannot be checked
+            if first_diff is None:
+                first_diff = tick.index
+        else:
             sim = vehicle.truth()
             dp = math.hypot(sim.x - rec.x, sim.y - rec.y)
             dyaw = abs(math.remainder(sim.yaw - rec.yaw, 2 * math.pi))
             dv = abs(sim.v - rec.v)
+            # the rest of the ground truth: rates, actuators, gear (every field is compared)
+            others = [abs(getattr(sim, k) - getattr(rec, k)) for k in _TRUTH_FIELDS]
+            d_other = max(others) if others else 0.0
+            if sim.gear != rec.gear:
+                d_other = math.inf
             if not all(math.isfinite(d) for d in (dp, dyaw, dv)):
                 dp = dyaw = dv = math.inf
-            if (dp or dyaw or dv or sim.t != rec.t) and first_diff is None:
+            if not math.isfinite(d_other):
+                d_other = math.inf
+            time_diff = sim.t != rec.t or tick.t != rec.t
+            time_diffs += time_diff
+            if (dp or dyaw or dv or d_other or time_diff) and first_diff is None:
                 first_diff = tick.index
             max_pos, max_yaw, max_v = max(max_pos, dp), max(max_yaw, dyaw), max(max_v, dv)
+            max_other = max(max_other, d_other)
             compared += 1
         if tick.bundle is not None and not _same_sensors(bundle, tick.bundle):
             mismatches += 1
@@ -194,9 +215,16 @@ def check_determinism(path: str | Path, *, tolerance_m: float = DEFAULT_TOLERANC
     vehicle.close()
     outcome = reader.outcome or {}
     recorded_collision = outcome.get("outcome") == "collision"
-    ok = compared > 0 and max_pos <= tolerance_m and math.isfinite(max_yaw)
-    return CheckReport(src, reader.ticks, compared, max_pos, max_yaw, max_v, first_diff, mismatches,
-                       recorded_collision, collided, tolerance_m, ok)
+    # OK only if every tick was compared and every compared quantity agrees within the tolerance
+    ok = (n > 0 and compared == n and not uncompared and time_diffs == 0 and max_pos <= tolerance_m
+          and max_yaw <= tolerance_m and max_v <= tolerance_m and max_other <= tolerance_m)
+    return CheckReport(src, n, compared, max_pos, max_yaw, max_v, first_diff, mismatches,
+                       recorded_collision, collided, tolerance_m, ok, max_other_diff=max_other,
+                       time_diffs=time_diffs, uncompared_ticks=len(uncompared),
+                       first_uncompared_tick=uncompared[0] if uncompared else None)
+
+
+_TRUTH_FIELDS = ("yaw_rate", "accel", "wheel_angle", "steering_wheel_angle", "throttle", "brake")
 
 
 # --- playing the recorded streams ---------------------------------------------------------------------

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 from parkpilot.errors import RecordingError
 
-SCHEMA_VERSION = "1.0"
+# 1.1: /supervisor/events (parkpilot.SupervisorEvent); /supervisor/mode carries the supervisor's real
+#      mode (manual | engaged | overriding | soft_stop | emergency_stop) instead of a fixed label.
+SCHEMA_VERSION = "1.1"
 READABLE_MAJOR = 1
 
 

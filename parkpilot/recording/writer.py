@@ -122,9 +122,11 @@ class EpisodeWriter:
     def write_tick(self, t: float, bundle: SensorBundle | None = None, ego: EgoState | None = None,
                    commands: Mapping[str, Command] | None = None, final: Command | None = None,
                    mode: str | None = None, truth: VehicleTruth | None = None,
-                   keys: Iterable[KeyEvent] | None = None) -> None:
+                   keys: Iterable[KeyEvent] | None = None,
+                   events: Iterable[dict] | None = None) -> None:
         """Record one tick at time `t` (monotonic s). Every argument but t may be None/empty.
 
+        `events`: the supervisor's events of this tick (SupervisorEvent.to_dict()), on /supervisor/events.
         Everything is encoded before anything is written, so bad input (ValueError) leaves no half
         tick behind; the `/tick` stamp goes last and commits the tick."""
         self._require("open")
@@ -153,6 +155,8 @@ class EpisodeWriter:
             add(codec.MODE, t, codec.encode_mode(mode, t))
         for key in keys or ():
             add(codec.KEYS, key.t, codec.encode_key(key))
+        for event in events or ():
+            add(codec.SUPERVISOR_EVENTS, t, codec.encode_supervisor_event(event))
         if truth is not None:
             add(codec.GROUND_TRUTH, truth.t, codec.encode_truth(truth))
         add(codec.TICK, t, codec.encode_tick(TickStamp(t, self.ticks, None if bundle is None
