@@ -95,7 +95,7 @@ def test_backbone_weights_load_strictly(tmp_path):
         bb = Backbone(BackboneConfig(name="resnet18", fpn_channels=8, weights=str(tmp_path / name)))
         assert torch.equal(bb.body.layer3[1].conv2.weight, ref.layer3[1].conv2.weight)
         assert torch.equal(bb.body.bn1.running_var, ref.bn1.running_var)
-    frozen = Backbone(BackboneConfig(fpn_channels=8, frozen_bn=True, weights=str(tmp_path / "r18.pt")))
+    frozen = Backbone(BackboneConfig(fpn_channels=8, norm="frozen", weights=str(tmp_path / "r18.pt")))
     assert torch.equal(frozen.body.layer1[0].bn1.weight, ref.layer1[0].bn1.weight)
     small = Backbone(BackboneConfig(blocks=(1, 1, 1, 1), fpn_channels=8))
     with pytest.raises(CheckpointError) as e:             # resnet18 has 2 blocks per stage
@@ -250,3 +250,17 @@ def test_loss_weights_and_value():
     assert parts["l_ce"].item() == 2.0
     loss_no_lm, parts2 = total_loss({"trajectories": [pred], "lm_loss": None}, target, valid)
     assert parts2["l_ce"].item() == 0.0 and loss_no_lm.item() == pytest.approx(1.5 * reg0, rel=1e-5)
+
+
+def test_group_norm_backbone_is_batch_independent():
+    """norm = "group": a frame's features do not depend on what else is in the batch (batch norm's do in
+    training, which is what makes small-batch training and batch-1 inference disagree)."""
+    torch.manual_seed(0)
+    cfg = BackboneConfig(blocks=(1, 1, 1, 1), norm="group", fpn_channels=8, returned_layers=(3, 4),
+                         feature_level=4, image_scale=0.5)
+    bb = Backbone(cfg).train()
+    x = torch.randint(0, 255, (3, 4, 3, 60, 80), dtype=torch.uint8)
+    both, _ = bb(x)
+    alone, _ = bb(x[:1])
+    assert torch.allclose(both[:1], alone, atol=1e-5)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in bb.modules())

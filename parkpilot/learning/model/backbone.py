@@ -29,11 +29,16 @@ _DEPTHS = {"resnet18": (tv_resnet.BasicBlock, (2, 2, 2, 2)),
            "resnet50": (tv_resnet.Bottleneck, (3, 4, 6, 3))}
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
+GROUPS = 8                       # GroupNorm groups (every ResNet width is a multiple of 8)
 
 
 def build_resnet(cfg: BackboneConfig) -> tv_resnet.ResNet:
     block, depth = _DEPTHS[cfg.name]
-    norm = FrozenBatchNorm2d if cfg.frozen_bn else None
+    # batch statistics of a few images (batch 1 at inference, a handful of clips in training) are noisy
+    # and differ between training and evaluation: from scratch, GroupNorm is batch-independent; frozen
+    # batch norm keeps pretrained ImageNet statistics
+    norm = {"batch": None, "frozen": FrozenBatchNorm2d,
+            "group": lambda c: torch.nn.GroupNorm(GROUPS, c)}[cfg.norm]
     return tv_resnet.ResNet(block, list(cfg.blocks or depth), norm_layer=norm)
 
 
@@ -85,7 +90,7 @@ class Backbone(nn.Module):
         missing = [k for k in own if k not in state]
         wrong = [k for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
         extra = [k for k in state if k not in own and k.split(".")[0] not in skippable
-                 and not (self.cfg.frozen_bn and k.endswith("num_batches_tracked"))]
+                 and not (self.cfg.norm != "batch" and k.endswith("num_batches_tracked"))]
         what = f"{self.cfg.name}, blocks {self.cfg.blocks or 'default'}"
         if missing or extra:
             keys, problem = (missing, "missing") if missing else (extra, "unexpected")

@@ -41,7 +41,7 @@ class BackboneConfig:
     fpn_channels: int = 128
     feature_level: int = 3
     weights: str = ""
-    frozen_bn: bool = False           # FrozenBatchNorm2d (sensible with pretrained weights)
+    norm: str = "batch"               # "batch" | "frozen" (pretrained statistics) | "group" (from scratch)
 
     def __post_init__(self):
         p = "model.backbone"
@@ -55,6 +55,8 @@ class BackboneConfig:
         _check(self.feature_level in rl, f"{p}.feature_level",
                f"must be one of returned_layers {rl!r}, got {self.feature_level}")
         _positive(self, p, "fpn_channels")
+        _check(self.norm in ("batch", "frozen", "group"), f"{p}.norm",
+               f"expected batch, frozen or group, got {self.norm!r}")
 
     @property
     def stride(self) -> int:
