@@ -344,7 +344,9 @@ def load_scene(path: str | Path) -> Scene:
     return parse_scene(text, source)
 
 
-def parse_scene(text: str, source: str = "<scene>") -> Scene:
+def parse_scene(text: str, source: str = "<scene>", *, check_drivable: bool = True) -> Scene:
+    """Parse and validate scene text. `check_drivable=False` skips only the footprint check
+    (parkpilot/drivability.py), for tests that need a deliberately blocked lot; nothing else uses it."""
     if not isinstance(text, str):
         raise SceneError(f"expected scene text, got {type(text).__name__}", source=source)
     if len(text.encode("utf-8", "surrogatepass")) > MAX_FILE_BYTES:
@@ -353,7 +355,7 @@ def parse_scene(text: str, source: str = "<scene>") -> Scene:
     # numeric one means the scene is degenerate and becomes the error; others are dropped
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        scene = _parse_scene(text, source)
+        scene = _parse_scene(text, source, check_drivable)
     numeric = [w for w in caught if issubclass(w.category, RuntimeWarning)]
     if numeric:
         raise SceneError(f"the geometry cannot be computed reliably ({str(numeric[0].message)[:80]})",
@@ -361,7 +363,7 @@ def parse_scene(text: str, source: str = "<scene>") -> Scene:
     return scene
 
 
-def _parse_scene(text: str, source: str) -> Scene:
+def _parse_scene(text: str, source: str, check_drivable: bool = True) -> Scene:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -447,12 +449,13 @@ def _parse_scene(text: str, source: str) -> Scene:
     scene = Scene(name, source, text, boundary, wall_height, tuple(rows), tuple(slots), tuple(aisles),
                   tuple(roads), tuple(pillars), tuple(islands), tuple(entrances), description,
                   marking_width)
-    validate_geometry(scene)
+    validate_geometry(scene, check_drivable=check_drivable)
     return scene
 
 
-def validate_geometry(scene: Scene) -> None:
-    """Checks beyond the schema: overlaps, containment, entrances on roads, reachability."""
+def validate_geometry(scene: Scene, *, check_drivable: bool = True) -> None:
+    """Checks beyond the schema: overlaps, containment, entrances on roads, reachability, and (unless
+    `check_drivable` is False) that a car fits along every aisle and road and into every slot."""
     src = scene.source
     for kind, items in (("lot.rows", scene.rows), ("lot.aisles", scene.aisles), ("roads", scene.roads),
                         ("lot.entrances", scene.entrances), ("lot.pillars", scene.pillars)):
@@ -532,3 +535,6 @@ def validate_geometry(scene: Scene) -> None:
         if not graph.reachable_from_entrance(s):
             raise SceneError(f"slot {s.row}{s.index} is unreachable: its aisle is not connected to an "
                              f"entrance", source=src, field=f"lot.rows[{row_index[s.row]}]")
+    if check_drivable:
+        from parkpilot.drivability import check_drivable as _check_drivable
+        _check_drivable(scene)

@@ -53,9 +53,12 @@ def test_blocked_start_ends_as_a_planning_failure(default_scene):
     assert ex.act(ego, SensorBundle(t=2.1)).brake == 1.0
 
 
-def test_blocked_scene_episode_is_recorded_as_planning_failure(tmp_path, compact_scene):
+def test_blocked_scene_episode_is_recorded_as_planning_failure(tmp_path, compact_scene, monkeypatch):
     from tests.test_planning import _blocked_scene
     scene = _blocked_scene(compact_scene)
+    # A lot no car could use is what this test needs: collect loads the file itself, so the
+    # drivability check is switched off explicitly for this test only.
+    monkeypatch.setattr("parkpilot.drivability.check_drivable", lambda scene, vehicle=None: None)
     path = tmp_path / "blocked.toml"
     path.write_text(scene.text)
     # The runner samples its own episode; find a seed whose own target is behind the blockade.

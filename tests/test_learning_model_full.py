@@ -162,7 +162,9 @@ def test_shapes_and_gradient_flow(tokenizer):
     mem = model.new_memory(2)
     assert mem.feats.shape == (2, 3, 32)
     total = 0.0
-    for step in range(2):                                       # 2 frames: the second reads the memory
+    # 3 frames: the third attends over two remembered queries (over a single key the softmax is
+    # constant, so the key projection gets no gradient by construction)
+    for step in range(3):
         b = batch(seed=step)
         out, mem = model(b, mem, answers=TEXTS[:2])
         assert len(out["trajectories"]) == 1 + cfg.decoder.layers

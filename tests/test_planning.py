@@ -159,7 +159,8 @@ def _blocked_scene(compact_scene):
     # Tables after [[roads]] would belong to it: move the pillars before the roads section.
     head, roads = compact_scene.text.split("[[roads]]", 1)
     extra = text[len(compact_scene.text):]
-    return parse_scene(head + extra + "\n[[roads]]" + roads, "blocked.toml")
+    # A lot no car could use is what this test needs, so the drivability check is skipped on purpose.
+    return parse_scene(head + extra + "\n[[roads]]" + roads, "blocked.toml", check_drivable=False)
 
 
 def test_blocked_access_is_a_planning_failure(compact_scene):

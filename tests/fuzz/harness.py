@@ -332,10 +332,13 @@ def scene_cases(rng: random.Random, folder: Path, n: int) -> list[Case]:
     numeric = [i for i, ln in enumerate(lines) if re.match(r"^\w+ = [-\d\[]", ln)]
     cases = []
     for k in range(n):
-        what = rng.choice(["value", "name", "delete", "duplicate", "bytes", "nest"])
+        what = rng.choice(["value", "name", "delete", "duplicate", "bytes", "nest", "undrivable"])
         new = list(lines)
         must = False
-        if what == "value":
+        if what == "undrivable":
+            name, new = _undrivable(rng, new)
+            must = True
+        elif what == "value":
             i = rng.choice(numeric)
             key = new[i].split(" = ")[0]
             value = rng.choice(SCENE_VALUES)
@@ -373,6 +376,31 @@ def scene_cases(rng: random.Random, folder: Path, n: int) -> list[Case]:
         p.write_text("\n".join(new) + "\n")
         cases.append(Case("scene", name, ["scenes", "validate", str(p)], must_refuse=must))
     return cases
+
+
+def _undrivable(rng: random.Random, lines: list[str]) -> tuple[str, list[str]]:
+    """The default lot made unusable for a car in one of a few ways (parkpilot/drivability.py)."""
+    how = rng.choice(["pillar", "island", "wide aisle", "slot mouth", "short road"])
+    at = lines.index("[[lot.entrances]]")
+    if how == "pillar":                 # somewhere on the south or north aisle's centre-line
+        x, y, side = rng.uniform(5.0, 53.0), rng.choice([8.75, 25.25]), rng.uniform(0.3, 2.0)
+        extra = ["[[lot.pillars]]", f"center = [{x:.2f}, {y}]", f"size = [{side:.2f}, {side:.2f}]", ""]
+    elif how == "island":               # across the south aisle, a little asphalt left on either side
+        x, gap = rng.uniform(12.0, 44.0), rng.uniform(0.3, 1.5)
+        extra = ["[[lot.islands]]", f"polygon = [[{x:.2f}, {5.5 + gap:.2f}], [{x + 2:.2f}, {5.5 + gap:.2f}], "
+                 f"[{x + 2:.2f}, {12.0 - gap:.2f}], [{x:.2f}, {12.0 - gap:.2f}]]", ""]
+    elif how == "slot mouth":           # in front of a slot of row A, clear of the aisle's centre-line
+        k = rng.randrange(16)
+        extra = ["[[lot.pillars]]", f"center = [{10.25 + 2.5 * k:.2f}, 6.2]", "size = [0.8, 0.8]", ""]
+    elif how == "wide aisle":           # the south aisle drawn over rows A and B
+        i = lines.index("points = [[4.0, 8.75], [54.0, 8.75]]")
+        width = rng.choice([8.0, 12.0, 20.0, 50.0])
+        return f"undrivable: {how}", lines[:i + 1] + [f"width = {width}"] + lines[i + 2:]
+    else:                               # the east road ends just outside the gate
+        i = lines.index("points = [[54.0, 17.0], [160.0, 17.0]]")
+        end = 58.0 + rng.uniform(0.01, 4.0)
+        return f"undrivable: {how}", lines[:i] + [f"points = [[54.0, 17.0], [{end:.2f}, 17.0]]"] + lines[i + 1:]
+    return f"undrivable: {how}", lines[:at] + extra + lines[at:]
 
 
 CLI_BAD = [
