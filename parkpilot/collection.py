@@ -11,6 +11,7 @@ spawned processes (safe on every platform); each loads the scene once. One file 
 from __future__ import annotations
 
 import contextlib
+import math
 import multiprocessing as mp
 import os
 import sys
@@ -18,7 +19,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -27,7 +28,13 @@ from parkpilot.paths import inside, output_dir
 from parkpilot.evaluation.outcome import JudgeConfig, Outcome, judge, slot_errors
 from parkpilot.types import VehicleParams
 
+if TYPE_CHECKING:
+    from parkpilot.drivers.policy import PolicyConfig
+
 RANGES = ("short", "long", "mixed")
+DRIVERS = ("expert", "policy")
+VEHICLES = ("sim", "sim-can")
+CAN_LOG_FORMATS = ("asc", "blf", "log")
 PLANNING_FAILURE = "planning_failure"
 
 
@@ -46,6 +53,13 @@ class CollectConfig:
     park: str = "reverse"                # reverse | forward | either
     keep_paths: bool = False             # return the driven (ground-truth) path of each episode
     judge: JudgeConfig = field(default_factory=JudgeConfig)
+    # The driver (parkpilot eval): the expert, or the model through PolicyDriver (policy: its settings,
+    # checkpoint included). Both run behind the Supervisor, engaged by the loop's auto-engage.
+    driver: str = "expert"               # expert | policy
+    policy: PolicyConfig | None = None   # drivers/policy.py; required for driver "policy"
+    end_still_s: float = 3.0             # policy: standing still this long (after moving) ends the episode
+    vehicle: str = "sim"                 # sim | sim-can (the simulated car behind its CAN bus: sim/can_ecus.py)
+    can_log: str = ""                    # sim-can: raw CAN frames beside each recording: asc | blf | log
 
     def __post_init__(self):
         if self.range not in RANGES:
@@ -54,6 +68,15 @@ class CollectConfig:
             raise ConfigError(f"must be >= 0, got {self.episodes}", field="episodes")
         if self.workers < 1:
             raise ConfigError(f"must be >= 1, got {self.workers}", field="workers")
+        if self.driver not in DRIVERS:
+            raise ConfigError(f"expected one of {', '.join(DRIVERS)}, got {self.driver!r}", field="driver")
+        if self.vehicle not in VEHICLES:
+            raise ConfigError(f"expected one of {', '.join(VEHICLES)}, got {self.vehicle!r}", field="vehicle")
+        if self.can_log and (self.can_log not in CAN_LOG_FORMATS or self.vehicle != "sim-can"):
+            raise ConfigError(f"expected one of {', '.join(CAN_LOG_FORMATS)} with vehicle sim-can, got "
+                              f"{self.can_log!r}", field="can_log")
+        if self.driver == "policy" and (self.policy is None or not self.policy.checkpoint):
+            raise ConfigError("the policy driver needs a PolicyConfig with its checkpoint", field="policy")
 
 
 @dataclass
@@ -80,10 +103,29 @@ class EpisodeResult:
     plan_s: float = 0.0
     route_m: float = 0.0
     path: list | None = None             # driven rear-axle path (x, y) every 0.2 s, if asked for
+    # the driver and its supervisor (eval): events counted by kind, the policy's planning figures
+    driver: str = "expert"
+    emergency_stops: int = 0
+    soft_stops: int = 0
+    takeovers: int = 0
+    engage_refusals: int = 0
+    engaged_s: float = 0.0
+    driver_errors: int = 0
+    plans: int = 0
+    planner_errors: int = 0
+    planner_p50_ms: float | None = None
+    planner_p99_ms: float | None = None
+    mpc_p99_ms: float | None = None
+    ticks_waited: int = 0
+    ol_l2_m: float | None = None         # open-loop metrics of the predicted trajectories (policy)
+    ol_hausdorff_m: float | None = None
+    ol_fourier: float | None = None
+    latencies_ms: list | None = None     # every plan's latency (policy), for pooled percentiles
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d.pop("path", None)
+        d.pop("latencies_ms", None)
         return d
 
 
@@ -94,9 +136,17 @@ def resolved_config(config: CollectConfig) -> dict:
     from parkpilot.drivers.expert import ExpertConfig
     from parkpilot.drivers.planning import PlannerConfig
     expert = ExpertConfig(park=config.park)
-    return {"collect": to_dict(config), "expert": to_dict(expert),
-            "planner": to_dict(expert.planner or PlannerConfig(park=config.park)),
-            "vehicle": VehicleParams().to_dict()}
+    collect = to_dict(config)
+    if config.driver == "expert":        # as before the policy driver existed (--resume compares it)
+        for key in ("driver", "policy", "end_still_s"):
+            collect.pop(key, None)
+    out = {"collect": collect, "expert": to_dict(expert),
+           "planner": to_dict(expert.planner or PlannerConfig(park=config.park)),
+           "vehicle": VehicleParams().to_dict()}
+    if config.driver != "expert":
+        from parkpilot.safety.supervisor import SupervisorConfig
+        out["supervisor"] = to_dict(SupervisorConfig())
+    return out
 
 
 def write_resolved_config(config: CollectConfig, path) -> None:
@@ -114,8 +164,8 @@ def distance_class(config: CollectConfig, index: int) -> str:
 SIDE_FILES = ("collect_config.toml", "summary.json", "episodes.jsonl")
 
 
-def recording_name(scene_name: str, seed: int) -> str:
-    return f"expert_{scene_name}_{seed}.mcap"
+def recording_name(scene_name: str, seed: int, driver: str = "expert") -> str:
+    return f"{driver}_{scene_name}_{seed}.mcap"
 
 
 # --- one episode -------------------------------------------------------------------------------------
@@ -139,37 +189,79 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
     from parkpilot.loop import DriveLoop
     from parkpilot.sim.vehicle import SimVehicle, SimVehicleConfig
 
+    from parkpilot.safety.supervisor import Supervisor
+
     t_wall = time.perf_counter()
     scene = _scene(config.scene)
     seed = config.seed + index
     cls = distance_class(config, index)
     params = VehicleParams()
     episode = sample_episode(scene, seed, EpisodeConfig(distance_class=cls), params)
-    vehicle = SimVehicle(scene, episode, params, SimVehicleConfig(render_cameras=config.cameras))
+    can_log = None
+    if config.vehicle == "sim-can":      # the same simulated car, seen through its CAN bus (CanVehicle)
+        from parkpilot.sim.can_ecus import SimCanVehicle
+        if config.record and config.can_log:
+            can_log = inside(config.out, recording_name(scene.name, seed, config.driver), field="out")
+            can_log = can_log.with_name(f"{can_log.stem}.can.{config.can_log}")
+        vehicle = SimCanVehicle(scene, episode, params, SimVehicleConfig(render_cameras=config.cameras),
+                                log=str(can_log) if can_log else None)      # the loop sets its mode
+    else:
+        vehicle = SimVehicle(scene, episode, params, SimVehicleConfig(render_cameras=config.cameras))
     ekf = Ekf(params)
-    expert = ExpertDriver.for_episode(scene, episode, params, ExpertConfig(park=config.park))
+    expert = policy = None
+    if config.driver == "policy":
+        from parkpilot.drivers.policy import PolicyDriver
+        policy = PolicyDriver.from_checkpoint(config.policy.checkpoint, episode.target, vehicle.cameras, params,
+                                              config.policy)
+        auto = policy
+    else:
+        expert = ExpertDriver.for_episode(scene, episode, params, ExpertConfig(park=config.park))
+        auto = expert
     timeout = config.judge.timeout_s * (config.long_timeout_factor if cls == "long" else 1.0)
     jcfg = JudgeConfig(config.judge.success_position_m, config.judge.success_heading_deg,
                        config.judge.accept_position_m, config.judge.accept_heading_deg, timeout)
     writer = None
-    path = inside(config.out, recording_name(scene.name, seed), field="out")
+    path = inside(config.out, recording_name(scene.name, seed, config.driver), field="out")
     if config.record:
         from parkpilot.recording import EpisodeWriter
         from parkpilot.recording.metadata import sim_episode_metadata
-        meta = sim_episode_metadata(scene, episode, driver="expert", params=params, cameras=vehicle.cameras,
-                                    sim_vehicle_config=vehicle.config, extra={"park": config.park})
+        extra = {"park": config.park}
+        if policy is not None:
+            from parkpilot.config import to_dict
+            extra["policy"] = to_dict(config.policy)
+        meta = sim_episode_metadata(scene, episode, driver=auto.name, params=params, cameras=vehicle.cameras,
+                                    sim_vehicle_config=vehicle.config, extra=extra)
         writer = EpisodeWriter(path, meta)
-    loop = DriveLoop(vehicle, ekf, expert, recorder=writer, mode="autonomous", goal=episode.target)
+    # The supervisor sits between the driver and the car, as in the app; the loop engages it as soon as
+    # its checks pass (loop.py: auto-engage), and again after a soft stop has handed back.
+    loop = DriveLoop(vehicle, ekf, auto, recorder=writer, goal=episode.target,
+                     supervisor=Supervisor(params=params), auto_engage=True)
     frames = ticks = 0
     driven: list[tuple[float, float]] = []
+    track: list[tuple[float, float, float, float]] = []
+    kinds: dict[str, int] = {}
+    sup_events: list[str] = []
+    engaged_s, driver_errors, moved_m, still_since, last_xy = 0.0, 0, 0.0, None, None
+    period = float(getattr(vehicle.config, "control_period", 0.02))
     result_outcome, judgement, collision, detail = None, None, None, ""
     try:
         while True:
-            try:
-                tick = loop.step()
-            except PlanningError as exc:
-                result_outcome, detail = PLANNING_FAILURE, str(exc)
+            tick = loop.step()
+            err = tick.errors.get(auto.name)
+            if isinstance(err, PlanningError):
+                result_outcome, detail = PLANNING_FAILURE, str(err)
                 break
+            if err is not None:
+                if expert is not None:
+                    raise err            # a bug in the scripted expert surfaces, as it always did
+                driver_errors += 1       # the policy: a fault the supervisor handles
+                detail = detail or f"driver error: {type(err).__name__}: {err}"
+            for e in tick.events:
+                kinds[e["kind"]] = kinds.get(e["kind"], 0) + 1
+                if len(sup_events) < 50:
+                    sup_events.append(f"{e['t']:.2f}: {e['kind']} {e['from']}->{e['to']} ({', '.join(e['reasons'])})")
+            if tick.mode == "engaged":
+                engaged_s += period
             ticks += 1
             frames += len(tick.bundle.cameras)
             truth = tick.truth
@@ -181,6 +273,11 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
                 continue
             if config.keep_paths and ticks % 10 == 0:
                 driven.append((truth.x, truth.y))
+            if policy is not None:
+                track.append((truth.t, truth.x, truth.y, truth.yaw))
+                if last_xy is not None:
+                    moved_m += math.hypot(truth.x - last_xy[0], truth.y - last_xy[1])
+                last_xy = (truth.x, truth.y)
             stopped = abs(truth.v) < 0.05
             if tick.collisions:
                 c = tick.collisions[0]
@@ -188,10 +285,17 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
                 judgement = judge(scene, episode.target, truth.pose, params, t=truth.t, stopped=True,
                                   collision=collision, config=jcfg)
                 break
-            if expert.done and stopped:
+            if expert is not None and expert.done and stopped:
                 judgement = judge(scene, episode.target, truth.pose, params, t=truth.t, stopped=True,
                                   ended=True, config=jcfg)
                 break
+            if policy is not None:
+                # The model has no "done": it has parked when it stands still for end_still_s after moving.
+                still_since = (still_since if still_since is not None else truth.t) if stopped else None
+                if still_since is not None and moved_m >= 0.5 and truth.t - still_since >= config.end_still_s:
+                    judgement = judge(scene, episode.target, truth.pose, params, t=truth.t, stopped=True,
+                                      ended=True, config=jcfg)
+                    break
             if truth.t >= timeout:
                 judgement = judge(scene, episode.target, truth.pose, params, t=truth.t, stopped=stopped,
                                   config=jcfg)
@@ -200,6 +304,10 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
         if writer is not None:
             writer.close()       # keep the partial: it is evidence of what went wrong
         raise
+    finally:
+        if policy is not None:
+            policy.close()
+        vehicle.close()
     truth = vehicle.truth()
     if config.keep_paths:
         driven.append((truth.x, truth.y))
@@ -212,11 +320,19 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
     else:
         outcome, success, accepted = result_outcome, False, False
         pos, yaw = slot_errors(episode.target, truth.pose, params)
-    plan = expert.plans[0] if expert.plans else None
+    plan = expert.plans[0] if expert is not None and expert.plans else None
     info = {"outcome": outcome, "success": success, "accepted": accepted, "position_error_m": pos,
             "heading_error_deg": yaw, "t": truth.t, "detail": detail, "collision": collision,
-            "replans": expert.replans, "events": [f"{t:.2f}: {e}" for t, e in expert.events][:50],
-            "plan": plan.info if plan is not None else None, "driver": "expert"}
+            "replans": expert.replans if expert is not None else 0,
+            "events": [f"{t:.2f}: {e}" for t, e in expert.events][:50] if expert is not None else [],
+            "plan": plan.info if plan is not None else None, "driver": auto.name,
+            "supervisor": {"events": kinds, "first_events": sup_events, "engaged_s": round(engaged_s, 2)}}
+    figures: dict = {}
+    if policy is not None:
+        from parkpilot.evaluation.closed_loop import open_loop_metrics
+        figures = policy.summary()
+        figures.update(open_loop_metrics(policy.plans, np.asarray(track)))
+        info["policy"] = dict(figures, driver_errors=driver_errors)
     keep = config.keep_all or accepted
     size, file = 0, None
     if writer is not None:
@@ -225,14 +341,24 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
             size, file = path.stat().st_size, str(path)
         else:
             writer.discard()
+    if can_log is not None and not keep:
+        can_log.unlink(missing_ok=True)
     return EpisodeResult(
         index=index, seed=seed, range=cls, outcome=outcome, success=success, accepted=accepted,
         position_error_m=float(pos), heading_error_deg=float(yaw), sim_s=float(truth.t),
         wall_s=time.perf_counter() - t_wall, ticks=ticks, frames=frames, bytes=size, file=file,
         kept=file is not None, target=f"{episode.target.row}{episode.target.index}", detail=detail,
-        collision=collision, replans=expert.replans,
+        collision=collision, replans=expert.replans if expert is not None else 0,
         plan_s=float(plan.info.get("plan_s", 0.0)) if plan is not None else 0.0,
-        route_m=float(episode.route_distance_m), path=driven if config.keep_paths else None)
+        route_m=float(episode.route_distance_m), path=driven if config.keep_paths else None,
+        driver=auto.name, emergency_stops=kinds.get("emergency_stop", 0), soft_stops=kinds.get("soft_stop", 0),
+        takeovers=kinds.get("takeover", 0), engage_refusals=kinds.get("engage_refused", 0),
+        engaged_s=round(engaged_s, 3), driver_errors=driver_errors, plans=figures.get("plans", 0),
+        planner_errors=figures.get("planner_errors", 0), planner_p50_ms=figures.get("planner_p50_ms"),
+        planner_p99_ms=figures.get("planner_p99_ms"), mpc_p99_ms=figures.get("mpc_p99_ms"),
+        ticks_waited=figures.get("ticks_waited", 0), ol_l2_m=figures.get("ol_l2_m"),
+        ol_hausdorff_m=figures.get("ol_hausdorff_m"), ol_fourier=figures.get("ol_fourier"),
+        latencies_ms=[round(x * 1e3, 3) for x in policy.stats.latencies_s] if policy is not None else None)
 
 
 def _job(args) -> EpisodeResult:
@@ -265,8 +391,10 @@ def collect(config: CollectConfig, progress: bool = True, *, log: bool = False, 
     elif config.record:
         taken = [out / name for name in SIDE_FILES] if log else []
         for i in range(config.episodes):
-            f = inside(out, recording_name(scene.name, config.seed + i), field="out")
+            f = inside(out, recording_name(scene.name, config.seed + i, config.driver), field="out")
             taken += [f, f.with_name(f.name + ".partial")]
+            if config.can_log:
+                taken.append(f.with_name(f"{f.stem}.can.{config.can_log}"))
         for p in taken:
             if p.exists():
                 raise ConfigError(f"{p} already exists; nothing is overwritten: choose another --out "
@@ -353,7 +481,7 @@ def _resume_state(config: CollectConfig, scene_name: str) -> dict[int, EpisodeRe
     for i in range(config.episodes):
         if i in done:
             continue
-        f = inside(out, recording_name(scene_name, config.seed + i), field="out")
+        f = inside(out, recording_name(scene_name, config.seed + i, config.driver), field="out")
         if f.exists():                   # finished and renamed, killed before it was logged
             done[i] = result_from_recording(f, config, i)
             continue

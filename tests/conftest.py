@@ -38,3 +38,16 @@ def learning_recordings(tmp_path_factory):
     files = sorted(out.glob("*.mcap"))
     assert len(files) == 2
     return files
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(learning_recordings, tmp_path_factory):
+    """A TINY ParkingTransformer trained for 5 steps on the two learning recordings (configs/tiny.toml):
+    it will not park, but it plans through the real Planner, for the policy/eval/app plumbing tests."""
+    from parkpilot.cli import main
+    run = tmp_path_factory.mktemp("tiny_run") / "run"
+    assert main(["train", "--config", str(ROOT / "configs" / "tiny.toml"), "--data",
+                 str(learning_recordings[0].parent), "--out", str(run), "--max-steps", "5", "--quiet"]) == 0
+    ckpt = run / "last"
+    assert (ckpt / "model.safetensors").exists()
+    return ckpt

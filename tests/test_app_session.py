@@ -5,8 +5,12 @@ from parkpilot.app.session import DriveOptions, DriveSession
 from parkpilot.config import to_dict
 from parkpilot.episode import EpisodeConfig
 from parkpilot.recording import EpisodeReader
+from parkpilot.safety.supervisor import SupervisorConfig
 
 SEED = 1
+
+
+NO_EMERGENCY_IN_MANUAL = SupervisorConfig(emergency_in_manual=False)
 
 
 def make(tmp_path, **kw):
@@ -91,7 +95,8 @@ def test_discard_removes_the_partial_and_restarts(tmp_path):
 
 
 def test_collision_ends_the_episode(tmp_path):
-    s = make(tmp_path, episode_config=EpisodeConfig(occupancy=0.9))
+    # the supervisor's emergency brake (on in every mode by default) would stop the car short: off here
+    s = make(tmp_path, episode_config=EpisodeConfig(occupancy=0.9), supervisor=NO_EMERGENCY_IN_MANUAL)
     s.key("w", True)
     for _ in range(3000):
         s.tick()

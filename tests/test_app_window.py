@@ -174,7 +174,10 @@ def test_quit_pressed_during_a_save(tmp_path):
 
 def test_keys_after_a_collision(tmp_path):
     from parkpilot.episode import EpisodeConfig
-    app = make_app(tmp_path, episode_config=EpisodeConfig(occupancy=0.9))
+    from parkpilot.safety.supervisor import SupervisorConfig
+    # the supervisor's emergency brake (on in every mode by default) would stop the car short: off here
+    app = make_app(tmp_path, episode_config=EpisodeConfig(occupancy=0.9),
+                   supervisor=SupervisorConfig(emergency_in_manual=False))
     post_key("w", True)
     for _ in range(1500):
         app.frame()

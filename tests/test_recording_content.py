@@ -225,7 +225,7 @@ def test_metadata_of_the_wrong_type_is_one_line(kind, good, tmp_path, capsys):
         assert one_line(capsys.readouterr().err)
 
 
-@pytest.mark.parametrize("key, value", [("seed", "8"), ("driver", "policy"), ("schema_version", "1.1")])
+@pytest.mark.parametrize("key, value", [("seed", "8"), ("driver", "policy"), ("schema_version", "1.2")])
 def test_a_flipped_metadata_value_fails_its_checksum(key, value, good, tmp_path, capsys):
     bad = rewrite(good, tmp_path / "bad.mcap", episode=_set_json(key, value), checksum=False)
     with pytest.raises(RecordingError, match="checksum"):

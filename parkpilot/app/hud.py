@@ -55,12 +55,19 @@ class HudState:
     messages: list[tuple[str, str]] = field(default_factory=list)   # (level, text), newest last
     camera_names: list[str] = field(default_factory=list)
     park_distances: dict[str, float] = field(default_factory=dict)   # front / rear / side, m
+    autonomy: str | None = None          # the autonomous driver loaded (policy), None: keyboard only
+    mode_note: str | None = None         # why: the last refusal, or the reasons of a takeover / stop
+    description: str | None = None       # the model's scene description (about once a second)
 
+
+MODE_COLORS = {"manual": BLUE, "engaged": GREEN, "overriding": AMBER, "soft_stop": AMBER,
+               "emergency_stop": RED}
 
 BINDINGS_HELP = [
     ("Drive", [("W / Up", "throttle (ramps while held)"), ("S / Down", "brake"),
                ("A D / Left Right", "steer (self-centres on release)"), ("Space", "full brake"),
-               ("G", "gear D <-> R (at standstill)")]),
+               ("G", "gear D <-> R (at standstill)"),
+               ("Tab", "autonomy on / off (drive --model); any driving key takes over")]),
     ("Episode", [("Enter / N", "save episode, start the next"), ("R / Backspace", "discard, restart (press twice)"),
                  ("Esc / Q", "save and quit (press twice)"), ("P", "pause / resume")]),
     ("View", [("V", "heading-up / north-up"), ("+ / -", "zoom"), ("C", "camera thumbnails on/off"),
@@ -144,6 +151,24 @@ class Hud:
         r = self.blit_text(dst, f"{st.fps:4.0f} fps", (bar.right - 12, cy), 22, fc, False, "midright")
         self.blit_text(dst, f"loop {st.loop_hz:4.1f} Hz", (r.x - 14, cy), 22, lc, False, "midright")
 
+    def draw_autonomy(self, dst: pygame.Surface, st: HudState, view: pygame.Rect) -> None:
+        """Below the top bar: the supervisor's mode and why (a refusal, a takeover, a stop); at the
+        bottom of the view: the model's scene description."""
+        if st.autonomy is None and st.mode == "manual" and not st.mode_note:
+            return
+        y = view.y + 44
+        label = st.mode.replace("_", " ").upper()
+        text = f"{label}" + (f"  -  {st.mode_note}" if st.mode_note else "") + \
+            ("" if st.autonomy is None else ("" if st.mode != "manual" else "  (Tab engages)"))
+        r = pygame.Rect(view.x, y, view.w, 28)
+        self.shade(dst, r, 140)
+        self.blit_text(dst, text[:110], (view.x + 12, r.centery), 22, MODE_COLORS.get(st.mode, WHITE), True,
+                       "midleft")
+        if st.description:
+            d = pygame.Rect(view.x, view.bottom - 30, view.w, 30)
+            self.shade(dst, d, 150)
+            self.blit_text(dst, st.description[:120], (view.x + 12, d.centery), 20, WHITE, False, "midleft")
+
     def draw_messages(self, dst: pygame.Surface, msgs: list[tuple[str, str, float]], view: pygame.Rect) -> None:
         """msgs: (level, text, alpha 0..1), newest last; drawn bottom-up above the view's bottom edge."""
         y = view.bottom - 16
@@ -203,7 +228,8 @@ class Hud:
             self.blit_text(dst, g, r.center, 44, color, True, "center")
         hold = "AUTO HOLD" if st.hold else ""
         self.blit_text(dst, hold, (gx + 88, y0 + 70), 22, AMBER, True, "midtop")
-        self.blit_text(dst, st.mode.upper(), (rect.right - 16, y0 + 14), 24, BLUE, True, "topright")
+        self.blit_text(dst, st.mode.upper(), (rect.right - 16, y0 + 14), 24, MODE_COLORS.get(st.mode, BLUE), True,
+                       "topright")
         # steering wheel
         cx, cy, rad = x0 + 60, y0 + 168, 50
         pygame.draw.circle(dst, (60, 62, 70), (cx, cy), rad, 8)

@@ -46,10 +46,17 @@ class DriveOptions:
     keep_only_accepted: bool = False     # only keep episodes that meet the acceptance bound
     min_save_s: float = 1.0              # shorter episodes are not worth a file ("N" twice quickly)
     jpeg_quality: int = 90               # camera frames in the recording
+    vehicle: str = "sim"                 # sim | sim-can (sim/can_ecus.py) | can (the real car: vehicle/can.py)
+    can: object | None = None            # CanVehicleConfig for vehicle "can" (interface, channel, cameras, ...)
     render_cameras: bool = True
     episode_config: EpisodeConfig | None = None   # overrides `range` when given (tests)
     judge: JudgeConfig = field(default_factory=JudgeConfig)
     end_on_timeout: bool = True          # the judge's time-out ends the episode like a collision
+    model: str | None = None             # a checkpoint folder: the policy drives when Tab engages it
+    policy: object | None = None         # PolicyConfig override (tests: lockstep, fixed latency); None:
+    #                                      threaded planner, measured latency, a description every second
+    supervisor: object | None = None     # SupervisorConfig; None: the defaults (emergency brake in every
+    #                                      mode, manual included: a person cannot drive into a car)
 
 
 def _pdc_groups(vehicle) -> list[str] | None:
@@ -146,6 +153,13 @@ class DriveSession:
         self.scene: Scene = load_scene(options.scene)
         self.base_seed = options.seed if options.seed is not None else secrets.randbelow(2**31)
         self.driver = KeyboardDriver(self.params, keyboard_config or KeyboardConfig())
+        self.policy = None                   # PolicyDriver when a model is loaded (built per episode)
+        self._planner = None
+        if options.model:
+            from parkpilot.drivers.policy import load_planner
+            self._planner = load_planner(options.model)     # a bad checkpoint: one clear error, no window
+        self.supervisor_note: str | None = None             # last refusal / takeover / stop reasons
+        self._engage_pressed = False
         self._vehicle_config = vehicle_config
         self._estimator_factory = estimator_factory
         self.out_dir = Path(options.out)
@@ -164,7 +178,13 @@ class DriveSession:
 
     def _make_vehicle(self, episode: Episode):
         from parkpilot.sim.vehicle import SimVehicle, SimVehicleConfig
+        if self.options.vehicle == "can":    # the real car: no simulator, the episode only names the goal
+            from parkpilot.vehicle.can import CanVehicle, CanVehicleConfig
+            return CanVehicle(self.options.can or CanVehicleConfig(), params=self.params)
         cfg = self._vehicle_config or SimVehicleConfig(render_cameras=self.options.render_cameras)
+        if self.options.vehicle == "sim-can":
+            from parkpilot.sim.can_ecus import SimCanVehicle
+            return SimCanVehicle(self.scene, episode, self.params, cfg)   # the loop sets its mode
         return SimVehicle(self.scene, episode, self.params, cfg)
 
     def _make_estimator(self):
@@ -202,8 +222,60 @@ class DriveSession:
         self._pending_keys: list = []
         self.writer = self._open_writer()
         recorder = None if self.writer is None else GuardedRecorder(self.writer, self._recording_failed)
-        self.loop = DriveLoop(self.vehicle, self.estimator, self.driver, recorder=recorder,
-                              mode=KEYBOARD_MODE, goal=self.episode.target)
+        self._engage_pressed = False
+        self.supervisor_note = None
+        if self._planner is not None:
+            self._make_policy()
+        from parkpilot.safety.supervisor import Supervisor
+        self.loop = DriveLoop(self.vehicle, self.estimator, self.driver, self.policy, recorder=recorder,
+                              goal=self.episode.target,
+                              supervisor=Supervisor(self.options.supervisor, params=self.params))
+
+    def _make_policy(self) -> None:
+        from parkpilot.drivers.policy import PolicyConfig, PolicyDriver
+        cams = getattr(self.vehicle, "cameras", [])
+        if self.policy is not None:
+            self.policy.reset(self.episode.target, cams)    # memory, MPC and plans start over
+            return
+        cfg = self.options.policy or PolicyConfig(checkpoint=str(self.options.model), threaded=True,
+                                                  describe_period_s=1.0, mpc_time_budget_ms=15.0)
+        self.policy = PolicyDriver(self._planner, self.episode.target, cams, self.params, cfg)
+
+    def request_engage(self) -> None:
+        """Tab: ask the supervisor to engage (or disengage) the autonomy on the next tick; it decides, and
+        says why if it refuses."""
+        if self.state == "driving":
+            self._engage_pressed = True
+            from parkpilot.recording.records import KeyEvent
+            self._pending_keys.append(KeyEvent(float(self.vehicle.t), "tab", True))
+
+    @property
+    def mode(self) -> str:
+        return self.loop.mode
+
+    def predicted_world(self):
+        """The policy's active trajectory in world coordinates (None without one)."""
+        return self.policy.predicted_world() if self.policy is not None else None
+
+    @property
+    def description(self) -> str | None:
+        return self.policy.description if self.policy is not None else None
+
+    def _supervisor_messages(self, tick) -> None:
+        for e in tick.events:
+            why = ", ".join(e["reasons"])
+            kind = e["kind"]
+            if kind == "engage_refused":
+                self.supervisor_note = f"refused: {why}"
+                self.say("warn", f"autonomy refused: {why}")
+            elif kind == "engage":
+                self.supervisor_note = None
+                self.say("ok", "autonomy ENGAGED (any driving key takes over, Tab disengages)")
+            elif kind in ("takeover", "disengage", "handback", "soft_stop", "emergency_stop", "soft_stop_done",
+                          "emergency_clear", "override_end", "fault"):
+                self.supervisor_note = f"{kind.replace('_', ' ')}: {why}"
+                self.say("error" if kind == "emergency_stop" else "warn" if kind in ("soft_stop", "fault")
+                         else "info", f"{kind.replace('_', ' ')} ({why}) -> {e['to']}")
 
     def _episode_path(self) -> Path:
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -219,6 +291,7 @@ class DriveSession:
         from parkpilot.config import to_dict
         from parkpilot.recording.metadata import sim_episode_metadata
         extra = {"session_episode": self.index + 1, "base_seed": self.base_seed,
+                 "model": self.options.model,
                  "keyboard_config": to_dict(self.driver.config)}
         return sim_episode_metadata(self.scene, self.episode, driver=self.driver.name, params=self.params,
                                     cameras=getattr(self.vehicle, "cameras", []),
@@ -280,11 +353,13 @@ class DriveSession:
             return None
         keys, self._pending_keys = self._pending_keys, []
         try:
-            tick = self.loop.step(keys)
+            engage, self._engage_pressed = self._engage_pressed, False
+            tick = self.loop.step(keys, engage=engage)
         except RecordingError as exc:        # GuardedRecorder catches these; kept as a last guard
             self._recording_failed(exc)
             return None
         self.last = tick
+        self._supervisor_messages(tick)
         self.ticks += 1
         truth = tick.truth
         pose = truth.pose if truth is not None else tick.ego.pose
@@ -321,7 +396,10 @@ class DriveSession:
         """The car's pose for display and metrics: ground truth in the simulator."""
         if hasattr(self.vehicle, "truth"):
             return self.vehicle.truth().pose
-        return self.last.ego.pose if self.last is not None else self.episode.start
+        ego = self.last.ego if self.last is not None else None
+        if ego is not None and math.isfinite(ego.x) and math.isfinite(ego.y) and math.isfinite(ego.yaw):
+            return ego.pose
+        return self.episode.start            # no estimate yet (a real car before its first GNSS fix)
 
     def stopped(self) -> bool:
         if hasattr(self.vehicle, "truth"):
@@ -449,9 +527,13 @@ class DriveSession:
             self._drop_writer(close=False)
         self.state = "closed"
         self.vehicle.close()
+        if self.policy is not None:
+            self.policy.close()
         return r
 
     def abort(self) -> None:
         """After an unexpected error: keep the .partial on disk (recoverable), close everything."""
         self._drop_writer(close=True)
         self.state = "closed"
+        if self.policy is not None:
+            self.policy.close()

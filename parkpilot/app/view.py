@@ -18,6 +18,8 @@ from parkpilot.types import Slot, VehicleParams
 from parkpilot.viz.topdown import EGO, GROUND, TopDownRenderer
 
 TRAIL = (255, 200, 80)
+PLAN = (255, 60, 220)                        # the predicted trajectory (BGR magenta)
+PLAN_DIM = (150, 90, 140)
 TARGET_OK = (80, 220, 80)
 TARGET_ACCEPT = (60, 255, 140)
 TARGET_IDLE = (0, 200, 255)
@@ -64,6 +66,8 @@ class ViewState:
     target: Slot | None = None
     target_state: str = "idle"                   # idle | success | accepted (colour of the slot outline)
     collision_xy: tuple[float, float] | None = None
+    plan: np.ndarray | None = None               # (N, 2) the policy's predicted trajectory, world frame
+    plan_engaged: bool = False                   # drawn bright while the autonomy drives, dim otherwise
 
 
 class FollowView:
@@ -130,6 +134,12 @@ class FollowView:
         if state.trail is not None and len(state.trail) > 1:
             cv2.polylines(img, [self._to_px(state.trail, ox, oy)], False, TRAIL, lw, cv2.LINE_AA, shift=2)
         self._draw_car(img, state, ox, oy)
+        if state.plan is not None and len(state.plan) > 1:
+            colour = PLAN if state.plan_engaged else PLAN_DIM
+            px = self._to_px(np.asarray(state.plan, dtype=float), ox, oy)
+            cv2.polylines(img, [px], False, colour, lw, cv2.LINE_AA, shift=2)
+            for c in px:
+                cv2.circle(img, (int(c[0]), int(c[1])), max(2, lw) * 4, colour, -1, cv2.LINE_AA, shift=2)
         if state.collision_xy is not None:
             c = self._to_px(np.array([state.collision_xy]), ox, oy)[0]
             cv2.circle(img, (int(c[0]), int(c[1])), int(0.9 * f.s * 4), COLLISION, max(2, lw), cv2.LINE_AA, shift=2)

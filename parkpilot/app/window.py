@@ -25,6 +25,7 @@ from parkpilot.types import Gear
 from parkpilot.viz.topdown import TopDownConfig, TopDownRenderer
 
 SAVE_KEYS = ("return", "enter", "n")
+ENGAGE_KEYS = ("tab",)                 # autonomy on / off (the supervisor decides)
 DISCARD_KEYS = ("r", "backspace")
 QUIT_KEYS = ("escape", "q")
 HELP_KEYS = ("h", "f1")
@@ -152,6 +153,10 @@ class DriveApp:
                 self.toast("warn", "episode over: Enter/N saves, R discards")
             else:
                 s.key(name, True)             # keep the held state right for when it resumes
+            return
+        if name in ENGAGE_KEYS:
+            if s.state == "driving" and not self.paused:
+                s.request_engage()
             return
         if name in SAVE_KEYS:
             s.save_and_next()
@@ -300,6 +305,8 @@ class DriveApp:
             throttle=final.throttle if final is not None else 0.0,
             brake=final.brake if final is not None else 0.0,
             hold=s.driver.holding and s.state == "driving",
+            autonomy=s.policy.name if s.policy is not None else None, mode_note=s.supervisor_note,
+            description=s.description,
             mode=s.loop.mode, recording=s.recording, rec_error=s.record_error if s.options.record else None,
             episode=s.index + 1, saved=len(s.saved), seed=s.seed, elapsed_s=s.t, loop_hz=self.loop_hz,
             target_hz=1.0 / self._period, fps=self.fps, target_label=f"{tgt.row}{tgt.index}",
@@ -320,7 +327,7 @@ class DriveApp:
         gear = truth.gear if truth is not None else (last.ego.gear if last else Gear.P)
         return ViewState(ego=s.pose(), wheel_angle=wheel, brake=final.brake if final else 1.0,
                          reverse=gear is Gear.R, trail=trail, target=s.episode.target, target_state=tstate,
-                         collision_xy=coll)
+                         collision_xy=coll, plan=s.predicted_world(), plan_engaged=s.loop.mode == "engaged")
 
     def _camera_surfaces(self):
         s = self.session
@@ -380,6 +387,7 @@ class DriveApp:
             if age < life:
                 live.append((level, text, min(1.0, (life - age) / 1.0)))
         self._toasts = [t for t in self._toasts if now - t[2] < (10.0 if t[0] == "error" else 4.0)]
+        hud.draw_autonomy(self.screen, st, self.view_rect)
         hud.draw_messages(self.screen, live, self.view_rect)
         hud.draw_banner(self.screen, st, self.view_rect)
         if self.show_help:

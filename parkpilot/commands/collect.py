@@ -34,6 +34,11 @@ def register(sub) -> None:
     p.add_argument("--park", choices=("reverse", "forward", "either"), default="reverse",
                    help="reverse into the slot (default), nose in, or whichever is shorter")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--vehicle", choices=("sim", "sim-can"), default="sim",
+                   help="sim: the simulator directly; sim-can: the simulated car's ECUs on a virtual CAN bus, "
+                        "driven through CanVehicle as a real car is")
+    p.add_argument("--can-log", choices=("asc", "blf", "log"), default="",
+                   help="with --vehicle sim-can: write each kept episode's raw CAN frames beside its recording")
     p.add_argument("--resume", action="store_true",
                    help="continue a killed run in the same --out folder with the same options: finished "
                         "episodes are kept, the rest run (again)")
@@ -45,7 +50,8 @@ def run(args) -> int:
 
     config = CollectConfig(scene=args.scene, episodes=args.episodes, range=args.range, seed=args.seed,
                            workers=args.workers, out=args.out, keep_all=args.keep_all,
-                           cameras=not args.no_cameras, record=not args.no_record, park=args.park)
+                           cameras=not args.no_cameras, record=not args.no_record, park=args.park,
+                           vehicle=args.vehicle, can_log=args.can_log)
     # with recording on, the config, episodes.jsonl and summary.json are written as episodes finish
     results, wall = collect(config, progress=not args.quiet, log=config.record, resume=args.resume)
     if config.record:        # the summary as the run log wrote it (with what a resumed run took over)

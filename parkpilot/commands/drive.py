@@ -31,6 +31,22 @@ def register(sub) -> None:
                    help="advance a fixed 2 ticks per frame instead of following wall time (deterministic)")
     p.add_argument("--screenshot", default=None, help="save the last frame as a PNG")
     p.add_argument("--json", action="store_true", help="print a JSON summary at the end")
+    p.add_argument("--model", default=None, metavar="CKPT",
+                   help="a trained checkpoint folder: Tab engages the model (through the MPC and the safety "
+                        "supervisor, which may refuse and says why); any driving key takes over at once")
+    p.add_argument("--vehicle", choices=("sim", "sim-can", "can"), default="sim",
+                   help="sim: the simulator; sim-can: the simulated car's ECUs on a virtual CAN bus, driven "
+                        "through CanVehicle; can: the real car (README: Running on a real car)")
+    p.add_argument("--can-interface", default=None,
+                   help="--vehicle can: python-can interface (socketcan, pcan, kvaser, ...; default: python-can's config)")
+    p.add_argument("--can-channel", default=None, help="--vehicle can: channel (can0, PCAN_USBBUS1, ...)")
+    p.add_argument("--can-profile", default=None, metavar="CAR.toml", help="--vehicle can: car profile (DBC, latencies)")
+    p.add_argument("--cameras", default=None, metavar="CAMERAS.toml",
+                   help="--vehicle can: camera sources and calibration (README: Running on a real car)")
+    p.add_argument("--nmea", default=None, metavar="DEVICE",
+                   help="--vehicle can: GNSS from an NMEA receiver (serial device or file) instead of CAN")
+    p.add_argument("--nmea-datum", default=None, metavar="LAT,LON",
+                   help="with --nmea: latitude and longitude (deg) of the scene's origin")
     p.set_defaults(func=run)
 
 
@@ -57,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         output_file(args.screenshot, field="--screenshot", suffixes=(".png",))
     options = DriveOptions(scene=args.scene, seed=args.seed, range=args.range, out=args.out,
                            record=not args.no_record, keep_only_accepted=args.keep_only_accepted,
-                           jpeg_quality=args.jpeg_quality)
+                           jpeg_quality=args.jpeg_quality, model=args.model, **_vehicle_options(args))
     session = DriveSession(options)
     config = AppConfig(size=(w, h), view_width=max(w - 480, 480), heading_up=not args.north_up,
                        fps_cap=args.fps_cap, lockstep=args.lockstep, headless=args.headless)
@@ -74,6 +90,27 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"{len(summary['saved'])} episode(s) saved in {args.out}" if options.record else "not recorded")
     return 0
+
+
+def _vehicle_options(args: argparse.Namespace) -> dict:
+    """DriveOptions for --vehicle (sim: none, so older sessions are unchanged)."""
+    vehicle = getattr(args, "vehicle", "sim")
+    if vehicle == "sim":
+        return {}
+    if vehicle == "can":
+        from parkpilot.vehicle.can import CanVehicleConfig
+        datum = None
+        if args.nmea_datum:
+            from parkpilot.errors import ConfigError
+            try:
+                datum = tuple(float(v) for v in args.nmea_datum.split(","))
+                assert len(datum) == 2
+            except (ValueError, AssertionError):
+                raise ConfigError(f"expected LAT,LON in degrees, got {args.nmea_datum!r}", field="--nmea-datum") from None
+        return {"vehicle": vehicle, "can": CanVehicleConfig(interface=args.can_interface, channel=args.can_channel,
+                                                            profile=args.can_profile, cameras=args.cameras,
+                                                            nmea=args.nmea, nmea_datum=datum)}
+    return {"vehicle": vehicle}
 
 
 def _int_in(lo: int, hi: int):

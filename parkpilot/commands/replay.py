@@ -14,13 +14,18 @@ def register(sub) -> None:
                                    "and report the largest pose difference to the recorded ground truth "
                                    "(exit 1 above --tolerance). --video: write an MP4 of the top-down "
                                    "view with the camera thumbnails.")
-    p.add_argument("file", help="recording (.mcap)")
+    p.add_argument("file", help="recording (.mcap), or a CAN log (.asc, .blf, candump .log): decoded, "
+                                "checked and run through the EKF headless")
     p.add_argument("--check", action="store_true", help="re-simulate and compare with the ground truth")
     p.add_argument("--tolerance", type=float, default=1e-9,
                    help="largest allowed position difference for --check, m (default 1e-9)")
     p.add_argument("--video", default=None, metavar="OUT.mp4", help="write a video (mp4v)")
     p.add_argument("--fps", type=float, default=25.0, help="video frame rate (default 25)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--can-profile", default=None, metavar="CAR.toml",
+                   help="CAN log: the car profile (DBC, latencies; default: the reference car)")
+    p.add_argument("--against", default=None, metavar="REC.mcap",
+                   help="CAN log: compare the EKF track with this recording's (default: the .mcap beside it)")
     p.set_defaults(func=run)
 
 
@@ -35,6 +40,9 @@ def _clean(v):
 
 
 def run(args: argparse.Namespace) -> int:
+    from parkpilot.can_replay import is_can_log
+    if is_can_log(args.file):
+        return run_can_log(args)
     from parkpilot.recording.replay import check_determinism, play
 
     out: dict = {"file": args.file}
@@ -82,3 +90,38 @@ def run(args: argparse.Namespace) -> int:
         v = out["video"]
         print(f"wrote {v['video']} ({v['frames']} frames, {v['size'][0]}x{v['size'][1]}, {v['bytes'] / 1e6:.1f} MB)")
     return rc
+
+
+def run_can_log(args: argparse.Namespace) -> int:
+    """A CAN log: frames -> decoder + integrity checks -> EKF; decode errors, faults with their times,
+    timeouts, parkpilot's autonomy states and the EKF track (compared with the recording beside it)."""
+    from parkpilot.can_replay import compare_tracks, recorded_track, recording_beside, replay_can_log
+    from parkpilot.errors import ConfigError
+    if args.check or args.video:
+        raise ConfigError("--check and --video take a recording (.mcap), not a CAN log", field="file")
+    report = replay_can_log(args.file, profile=args.can_profile)
+    against = args.against or recording_beside(args.file)
+    if against:
+        report.against = dict(compare_tracks(report.track, recorded_track(against)), recording=str(against))
+    d = report.to_dict(with_track=args.json)
+    if args.json:
+        print(json.dumps(_clean({"file": args.file, "can": d})))
+        return 0
+    init = "never" if d["initialized_at_s"] is None else f"after {d['initialized_at_s']:.2f} s"
+    print(f"{args.file}: {d['frames']} frames, {d['ticks']} ticks ({d['tick_source']}), {d['duration_s']:.2f} s; "
+          f"{d['decode_errors']} bad frames, {d['error_frames']} error frames, {d['foreign_frames']} foreign; "
+          f"EKF initialised {init}, path {d['path_length_m']:.1f} m"
+          + (f", end at ({d['end'][0]:.2f}, {d['end'][1]:.2f}, {math.degrees(d['end'][2]):.1f} deg)" if d["end"] else ""))
+    if d["autonomy_states"]:
+        print("autonomy: " + ", ".join(f"{t:.2f} s {s}" for t, s in d["autonomy_states"]))
+    for f in d["faults"]:
+        print(f"  {f['t']:9.3f} s  {f['fault']}  {f['detail']}")
+    if not d["faults"]:
+        print("no faults")
+    for e in d["supervisor_events"][:20]:
+        print(f"  supervisor {e['t']:9.3f} s  {e['kind']} {e['from']}->{e['to']} ({', '.join(e['reasons'])})")
+    if d["against"]:
+        a = d["against"]
+        print(f"EKF track vs {a['recording']}: {a['matched']}/{a['of']} ticks matched, largest difference "
+              f"{a['max_diff_m']:.4f} m")
+    return 0

@@ -64,6 +64,8 @@ class ExpertDriver:
     """Implements the Driver protocol (loop.py). Exposes `done`, `path_world`, `plan`, `replans`."""
 
     name = "expert"
+    role = "autonomy"
+    plan_ahead_m = 8.0                          # how much of the path ahead the supervisor sweeps
 
     def __init__(self, scene: Scene, target: Slot, parked=(), params: VehicleParams | None = None,
                  config: ExpertConfig = ExpertConfig(), tracker=None, extra_obstacles=()):
@@ -125,6 +127,24 @@ class ExpertDriver:
             self.tracker.solve_period = (self.config.mpc_solve_period_final_s if final
                                          else self.config.mpc_solve_period_s)
         return self.tracker.step(ego)
+
+    # --- for the supervisor -------------------------------------------------------------------------
+    def plan_status(self, ego: EgoState):
+        """The expert's plan is a path over the map (made from the EKF's pose, replanned as needed): it
+        does not age like a model's 10 Hz trajectory, so it counts as current (plan_t = now) while it
+        exists and no planning failure ended it. Its next `plan_ahead_m` in the ego frame feed the
+        supervisor's emergency sweep; the MPC's status its watchdog."""
+        from parkpilot.loop import PlanStatus, mpc_status_of
+        if self.plan is None or self.failure is not None:
+            return PlanStatus(None)
+        path = self.plan.path
+        i = min(self._idx, len(path) - 1)
+        xy = path.xy[i:]
+        if len(xy) > 1:
+            s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+            xy = xy[s <= self.plan_ahead_m]
+        points = ego.pose.inverse_transform_points(xy) if len(xy) else None
+        return PlanStatus(ego.t, points, mpc_status_of(getattr(self.tracker, "last_status", "idle")))
 
     # --- state for plotting / the runner ------------------------------------------------------------
     @property

@@ -77,6 +77,7 @@ def _approach(value: float, target: float, step: float) -> float:
 
 class KeyboardDriver:
     name = "keyboard"
+    role = "person"                      # loop.ROLE_PERSON: the supervisor hands control back to it
 
     def __init__(self, params: VehicleParams | None = None, config: KeyboardConfig = KeyboardConfig()):
         self.params = params or VehicleParams()
@@ -100,6 +101,7 @@ class KeyboardDriver:
         self._gear_requests = 0
         self._last_t: float | None = None
         self.holding = False                 # auto hold active on the last tick
+        self.gear_pressed = False            # G was pressed for the last act()
         self._messages.clear()
 
     # --- input --------------------------------------------------------------------------------------
@@ -145,6 +147,24 @@ class KeyboardDriver:
         self._messages.clear()
         return out
 
+    # --- for the supervisor ---------------------------------------------------------------------------
+    def touching(self) -> dict[str, bool]:
+        """What the person is touching in the last act(): brake (S or Space), steer (A/D), throttle (W),
+        gear (G pressed). The supervisor hands control back on any of them while engaged."""
+        held = self.held
+        return {"brake": bool(held & {"brake", "full_brake"}), "steer": bool(held & {"left", "right"}),
+                "throttle": "throttle" in held, "gear": self.gear_pressed}
+
+    def follow(self, ego: EgoState, command: Command | None = None) -> None:
+        """While the autonomy drives: the wheel and the gear follow the car and the pedals rest, so a
+        takeover starts from where the car is (no jump of the wheel, no surprise shift)."""
+        if math.isfinite(ego.steering_wheel_angle):
+            self.steering = min(max(ego.steering_wheel_angle, -self.steer_max), self.steer_max)
+        if ego.gear in (Gear.D, Gear.R):
+            self.gear = ego.gear
+        self.throttle = 0.0
+        self.brake = 0.0
+
     # --- the Driver interface -----------------------------------------------------------------------
     def act(self, ego: EgoState, bundle: SensorBundle) -> Command:
         cfg = self.config
@@ -155,6 +175,7 @@ class KeyboardDriver:
         stopped = abs(ego.v) < cfg.standstill_speed
 
         # Gear: each press of G is one request, honoured only at standstill.
+        self.gear_pressed = self._gear_requests > 0
         while self._gear_requests:
             self._gear_requests -= 1
             if stopped:

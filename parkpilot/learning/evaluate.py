@@ -101,4 +101,5 @@ def _describe_scores(texts: list[str], truths: list[str]) -> dict:
     if not texts:
         return {"samples": 0}
     scores = describe.field_accuracy(texts, [describe.parse_answer(t) for t in truths])
-    return {"samples": len(texts), **{k: float(v) for k, v in scores.items()}}
+    # per field, plus "all" (every field right); the count is "samples"
+    return {"samples": len(texts), **{k: float(v) for k, v in scores.items() if k != "n"}}
