@@ -10,7 +10,6 @@ spawned processes (safe on every platform); each loads the scene once. One file 
 """
 from __future__ import annotations
 
-import contextlib
 import math
 import multiprocessing as mp
 import os
@@ -23,6 +22,7 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from parkpilot.workers import single_threaded_workers
 from parkpilot.errors import ConfigError, PlanningError
 from parkpilot.paths import inside, output_dir
 from parkpilot.evaluation.outcome import JudgeConfig, Outcome, judge, slot_errors
@@ -627,25 +627,6 @@ def _die_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
 
 
-@contextlib.contextmanager
-def single_threaded_workers():
-    """One BLAS thread per worker: the workers are the parallelism (BLAS threads would fight them).
-    Set in the parent, around the pool's creation, because a spawned worker's BLAS reads these before any
-    initializer runs."""
-    saved = {var: os.environ.get(var) for var in _THREAD_VARS}
-    for var in _THREAD_VARS:
-        os.environ.setdefault(var, "1")
-    try:
-        yield
-    finally:
-        for var, value in saved.items():
-            if value is None:
-                os.environ.pop(var, None)
-            else:
-                os.environ[var] = value
-
-
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def _bar(total: int, enabled: bool):

@@ -269,3 +269,37 @@ class CameraCalibration:
     @property
     def K(self) -> np.ndarray:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+# --- park-distance sensor layout (simulator, supervisor and real car share it) -----------------------
+
+_DEG_RAD = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class UltrasonicMount:
+    name: str
+    x: float                                  # ego frame (rear-axle origin), m
+    y: float
+    yaw: float                                # boresight, rad (0 = forward)
+
+
+def default_ultrasonic_mounts(p: VehicleParams = VehicleParams()) -> tuple[UltrasonicMount, ...]:
+    """The simulated car's park-distance sensors (the simulator places them, the supervisor reads their
+    echoes): 4 front, 4 rear (outer ones angled out, like real PDC), 2 per side near the wheel arches."""
+    xf, xr, hw = p.length - p.rear_overhang, -p.rear_overhang, 0.5 * p.width
+    inner, outer, corner_back = 0.3, hw - 0.2, 0.15
+    return (
+        UltrasonicMount("front_left_outer", xf - corner_back, outer, 40 * _DEG_RAD),
+        UltrasonicMount("front_left_inner", xf, inner, 8 * _DEG_RAD),
+        UltrasonicMount("front_right_inner", xf, -inner, -8 * _DEG_RAD),
+        UltrasonicMount("front_right_outer", xf - corner_back, -outer, -40 * _DEG_RAD),
+        UltrasonicMount("rear_left_outer", xr + corner_back, outer, 140 * _DEG_RAD),
+        UltrasonicMount("rear_left_inner", xr, inner, 172 * _DEG_RAD),
+        UltrasonicMount("rear_right_inner", xr, -inner, -172 * _DEG_RAD),
+        UltrasonicMount("rear_right_outer", xr + corner_back, -outer, -140 * _DEG_RAD),
+        UltrasonicMount("left_front", xf - 0.6, hw, 90 * _DEG_RAD),
+        UltrasonicMount("left_rear", xr + 0.5, hw, 90 * _DEG_RAD),
+        UltrasonicMount("right_front", xf - 0.6, -hw, -90 * _DEG_RAD),
+        UltrasonicMount("right_rear", xr + 0.5, -hw, -90 * _DEG_RAD),
+    )

@@ -67,7 +67,8 @@ from parkpilot.errors import ConfigError
 from parkpilot.geometry import Pose2, wrap_angle
 from parkpilot.safety.limits import (SOURCE_AUTONOMY, SOURCE_DRIVER, SOURCE_EMERGENCY, SOURCE_HOLD,
                                      SOURCE_SOFT_STOP, LimitsConfig, _non_negative, _positive, limit_command)
-from parkpilot.types import Command, EgoState, Gear, VehicleParams
+from parkpilot.types import (Command, EgoState, Gear, UltrasonicMount, VehicleParams,  # noqa: F401
+                             default_ultrasonic_mounts)
 
 
 class Mode(str, enum.Enum):
@@ -82,36 +83,6 @@ class MpcStatus(str, enum.Enum):
     OK = "ok"                  # tracking on a fresh solve
     FALLBACK = "fallback"      # reusing an earlier solve (within its budget): still fine
     FAILED = "failed"          # beyond its fallback: it is braking on its own
-
-
-@dataclass(frozen=True)
-class UltrasonicMount:
-    """Where a park-distance sensor sits: ego frame (rear-axle origin, x forward, y left), boresight yaw."""
-
-    name: str
-    x: float
-    y: float
-    yaw: float
-
-
-def default_ultrasonic_mounts(p: VehicleParams = VehicleParams()) -> tuple[UltrasonicMount, ...]:
-    """The 12-sensor layout of the simulated car (sim/sensors.py; a test checks the two agree, so safety
-    need not import the simulator): 4 front, 4 rear, 2 per side."""
-    d = math.pi / 180.0
-    xf, xr, hw = p.length - p.rear_overhang, -p.rear_overhang, 0.5 * p.width
-    inner, outer, back = 0.3, hw - 0.2, 0.15
-    return (UltrasonicMount("front_left_outer", xf - back, outer, 40 * d),
-            UltrasonicMount("front_left_inner", xf, inner, 8 * d),
-            UltrasonicMount("front_right_inner", xf, -inner, -8 * d),
-            UltrasonicMount("front_right_outer", xf - back, -outer, -40 * d),
-            UltrasonicMount("rear_left_outer", xr + back, outer, 140 * d),
-            UltrasonicMount("rear_left_inner", xr, inner, 172 * d),
-            UltrasonicMount("rear_right_inner", xr, -inner, -172 * d),
-            UltrasonicMount("rear_right_outer", xr + back, -outer, -140 * d),
-            UltrasonicMount("left_front", xf - 0.6, hw, 90 * d),
-            UltrasonicMount("left_rear", xr + 0.5, hw, 90 * d),
-            UltrasonicMount("right_front", xf - 0.6, -hw, -90 * d),
-            UltrasonicMount("right_rear", xr + 0.5, -hw, -90 * d))
 
 
 DEFAULT_STREAM_TIMEOUTS = (("imu", 0.1), ("wheel_speed", 0.1), ("steering", 0.1), ("ultrasonic", 0.25))

@@ -22,7 +22,7 @@ import numpy as np
 
 from parkpilot.types import (Gear, GearSample, GnssSample, ImuSample, PedalSample, SensorBundle,
                              SteeringSample, UltrasonicSample, VehicleParams, VehicleTruth,
-                             WheelSpeedSample)
+                             UltrasonicMount, WheelSpeedSample, default_ultrasonic_mounts)
 
 GRAVITY = 9.80665
 _EPS_T = 1e-9           # float slack when comparing sample times with step times
@@ -118,34 +118,6 @@ class GnssConfig:
     @property
     def sigma_yaw(self) -> float:
         return math.hypot(self.yaw_white_sigma, self.yaw_gm_sigma)
-
-
-@dataclass(frozen=True)
-class UltrasonicMount:
-    name: str
-    x: float                                  # ego frame (rear-axle origin), m
-    y: float
-    yaw: float                                # boresight, rad (0 = forward)
-
-
-def default_ultrasonic_mounts(p: VehicleParams = VehicleParams()) -> tuple[UltrasonicMount, ...]:
-    """4 front, 4 rear (outer ones angled out, like real PDC), 2 per side near the wheel arches."""
-    xf, xr, hw = p.length - p.rear_overhang, -p.rear_overhang, 0.5 * p.width
-    inner, outer, corner_back = 0.3, hw - 0.2, 0.15
-    return (
-        UltrasonicMount("front_left_outer", xf - corner_back, outer, 40 * _DEG),
-        UltrasonicMount("front_left_inner", xf, inner, 8 * _DEG),
-        UltrasonicMount("front_right_inner", xf, -inner, -8 * _DEG),
-        UltrasonicMount("front_right_outer", xf - corner_back, -outer, -40 * _DEG),
-        UltrasonicMount("rear_left_outer", xr + corner_back, outer, 140 * _DEG),
-        UltrasonicMount("rear_left_inner", xr, inner, 172 * _DEG),
-        UltrasonicMount("rear_right_inner", xr, -inner, -172 * _DEG),
-        UltrasonicMount("rear_right_outer", xr + corner_back, -outer, -140 * _DEG),
-        UltrasonicMount("left_front", xf - 0.6, hw, 90 * _DEG),
-        UltrasonicMount("left_rear", xr + 0.5, hw, 90 * _DEG),
-        UltrasonicMount("right_front", xf - 0.6, -hw, -90 * _DEG),
-        UltrasonicMount("right_rear", xr + 0.5, -hw, -90 * _DEG),
-    )
 
 
 @dataclass(frozen=True)

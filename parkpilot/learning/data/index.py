@@ -52,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+from parkpilot.workers import single_threaded_workers
 from parkpilot.errors import DatasetError, ParkpilotError
 from parkpilot.learning.data import describe
 
@@ -467,26 +468,6 @@ def index_recording(path: str | Path, cache_dir: str | Path | None = None,
 
 # --- many recordings ---------------------------------------------------------------------------------
 
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-@contextlib.contextmanager
-def _single_threaded_children():
-    # set in the parent around the pool's creation: a spawned child reads these at numpy's import,
-    # before any initializer; the worker processes are the parallelism
-    saved = {v: os.environ.get(v) for v in _THREAD_VARS}
-    for v in _THREAD_VARS:
-        os.environ.setdefault(v, "1")
-    try:
-        yield
-    finally:
-        for v, value in saved.items():
-            if value is None:
-                os.environ.pop(v, None)
-            else:
-                os.environ[v] = value
-
-
 def _index_job(args) -> dict:
     path, cache_dir, settings, sha = args
     try:
@@ -540,7 +521,7 @@ def index_recordings(paths_or_dirs, *, cache_dir: str | Path | None = None,
                         bar.update(1)
             else:
                 ctx = mp.get_context("spawn")     # safe whatever the parent holds (torch threads, CUDA)
-                with _single_threaded_children(), ProcessPoolExecutor(n_workers, mp_context=ctx) as pool:
+                with single_threaded_workers(), ProcessPoolExecutor(n_workers, mp_context=ctx) as pool:
                     futures = {pool.submit(_index_job, job): k for k, job in jobs}
                     try:
                         for fut in as_completed(futures):
