@@ -5,7 +5,7 @@ included and no text generation; weights are freshly initialised (latency does n
     .venv/bin/python benchmarks/planner_latency.py [--frames 1000] [--paper-frames 40]
 
 Figures: `p50_ms`, `p99_ms` over all steps after a short warm-up, and `ratio_1000_vs_10` (median step time
-over frames 990-1000 divided by that over frames 10-20: the fixed-window memory keeps it ~1). The paper
+over the last 50 frames divided by that over frames 10-60: the fixed-window memory keeps it ~1). The paper
 config (ResNet-50, width 896, a Qwen2 of Qwen2.5-0.5B's shape) is timed over --paper-frames steps beside
 it (its ratio over those). Last line: JSON (also benchmarks/results/planner_latency.json).
 """
@@ -50,11 +50,13 @@ def time_planner(config_path, frames: int, seed: int = 0) -> dict:
         times.append(time.perf_counter() - t0)
     ms = np.array(times) * 1e3
     steady = ms[min(5, len(ms) - 1):]
-    early = float(np.median(ms[10:20])) if frames > 20 else float("nan")
-    late = float(np.median(ms[-10:]))
+    # medians over 50-frame windows just after frame 10 and at the end: single steps are noisy
+    w = max(1, min(50, (frames - 10) // 2))
+    early = float(np.median(ms[10:10 + w])) if frames > 20 else None
+    late = float(np.median(ms[-w:]))
     params = sum(p.numel() for p in planner.model.parameters())
     return {"p50_ms": float(np.percentile(steady, 50)), "p99_ms": float(np.percentile(steady, 99)),
-            "ratio": late / early, "frames": frames, "params": int(params)}
+            "ratio": None if early is None else late / early, "frames": frames, "params": int(params)}
 
 
 def main() -> None:
@@ -68,13 +70,14 @@ def main() -> None:
     cpu = time_planner(args.config, args.frames)
     print(f"cpu config: p50 {cpu['p50_ms']:.1f} ms, p99 {cpu['p99_ms']:.1f} ms, step time after "
           f"{args.frames} frames / after 10: {cpu['ratio']:.3f} ({cpu['params'] / 1e6:.2f} M parameters)")
-    figures = {"p50_ms": cpu["p50_ms"], "p99_ms": cpu["p99_ms"], "ratio_1000_vs_10": cpu["ratio"],
+    figures = {"p50_ms": cpu["p50_ms"], "p99_ms": cpu["p99_ms"], f"ratio_{args.frames}_vs_10": cpu["ratio"],
                "frames": args.frames, "params": cpu["params"], "threads": args.threads,
                "machine": platform.processor() or platform.machine(), "torch": torch.__version__}
     if args.paper_frames:
         paper = time_planner(ROOT / "configs" / "paper.toml", args.paper_frames)
-        print(f"paper config: p50 {paper['p50_ms']:.0f} ms, p99 {paper['p99_ms']:.0f} ms, ratio "
-              f"{paper['ratio']:.3f} over {args.paper_frames} frames ({paper['params'] / 1e6:.0f} M parameters)")
+        ratio = "n/a" if paper["ratio"] is None else f"{paper['ratio']:.3f}"
+        print(f"paper config: p50 {paper['p50_ms']:.0f} ms, p99 {paper['p99_ms']:.0f} ms, ratio {ratio} over "
+              f"{args.paper_frames} frames ({paper['params'] / 1e6:.0f} M parameters)")
         figures.update({"paper_p50_ms": paper["p50_ms"], "paper_p99_ms": paper["p99_ms"],
                         "paper_ratio_last_vs_10": paper["ratio"], "paper_frames": args.paper_frames,
                         "paper_params": paper["params"]})
