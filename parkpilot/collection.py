@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from parkpilot.progress import progress_bar
 from parkpilot.workers import single_threaded_workers
 from parkpilot.errors import ConfigError, PlanningError
 from parkpilot.paths import inside, output_dir
@@ -563,7 +564,7 @@ def run_jobs(jobs: list[tuple[CollectConfig, int]], workers: int, progress: bool
     finishes. Worker processes die with this one (see _worker_init)."""
     t0 = time.perf_counter()
     done: dict[int, EpisodeResult] = {}
-    bar = _bar(len(jobs), progress)
+    bar = progress_bar(len(jobs), progress, unit="ep", desc="collect")
 
     def finished(k: int, result: EpisodeResult) -> None:
         done[k] = result
@@ -627,16 +628,6 @@ def _die_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
 
 
-
-
-def _bar(total: int, enabled: bool):
-    if not enabled:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
-        return None
-    return tqdm(total=total, file=sys.stderr, unit="ep", dynamic_ncols=True, desc="collect")
 
 
 def _tick_bar(bar, results: list[EpisodeResult]) -> None:

@@ -34,6 +34,7 @@ from parkpilot.learning.losses import total_loss
 from parkpilot.learning.model.language import train_tokenizer
 from parkpilot.learning.model.parking_transformer import ParkingTransformer
 from parkpilot.learning.run_config import RunConfig
+from parkpilot.progress import progress_bar
 
 LAST, BEST = "last", "best"
 
@@ -238,7 +239,7 @@ def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = Fa
             f"long {res.metrics['long'].get('l2', float('nan')):.3f}), "
             f"description {res.description}")
 
-    bar = _bar(total_steps, state["step"], progress and rank == 0)
+    bar = progress_bar(total_steps, progress and rank == 0, unit="step", initial=state["step"])
     stop_reason = "done"
     window_t, window_n = time.monotonic(), 0
     try:
@@ -367,13 +368,6 @@ def _load_optimizer(optimizer, saved: dict, tensors: dict[str, torch.Tensor], de
             if k in s:
                 g[k] = s[k]
     optimizer.load_state_dict({"state": state, "param_groups": sd["param_groups"]})
-
-
-def _bar(total: int, initial: int, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm import tqdm
-    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, smoothing=0.05)
 
 
 class _RunLog:

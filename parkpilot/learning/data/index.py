@@ -44,7 +44,6 @@ import json
 import math
 import multiprocessing as mp
 import os
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -52,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
+from parkpilot.progress import progress_bar
 from parkpilot.workers import single_threaded_workers
 from parkpilot.errors import DatasetError, ParkpilotError
 from parkpilot.learning.data import describe
@@ -512,7 +512,7 @@ def index_recordings(paths_or_dirs, *, cache_dir: str | Path | None = None,
     infos: dict[int, dict] = {}
     if jobs:
         n_workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
-        bar = _bar(len(jobs), progress)
+        bar = progress_bar(len(jobs), progress, unit="file", desc="index recordings")
         try:
             if n_workers == 1:
                 for k, job in jobs:
@@ -548,16 +548,6 @@ def index_recordings(paths_or_dirs, *, cache_dir: str | Path | None = None,
                        index_cpu_s_per_file=round(float(np.mean([i["index_cpu_s"] for i in infos.values()])), 4)
                        if infos else 0.0)
     return [done[k] for k in range(len(files))], stats
-
-
-def _bar(total: int, enabled: bool):
-    if not enabled:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # pragma: no cover
-        return None
-    return tqdm(total=total, file=sys.stderr, unit="file", dynamic_ncols=True, desc="index recordings")
 
 
 __all__ = ["INDEX_VERSION", "CACHE_DIRNAME", "EGO_COLUMNS", "GEARS", "IndexSettings", "EpisodeIndex",
