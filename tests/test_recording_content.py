@@ -12,16 +12,14 @@ from pathlib import Path
 
 import pytest
 from mcap.opcode import Opcode
-from mcap.reader import make_reader
 
 from parkpilot.cli import main
 from parkpilot.errors import RecordingError
 from parkpilot.recording import EpisodeReader, inspect_file, recover
 from parkpilot.recording.codec import to_ns
-from parkpilot.recording.container import LIBRARY, finish_open_chunk, new_mcap_writer
-from parkpilot.recording.metadata import with_checksum
 from parkpilot.recording.synthetic import synthetic_tick, write_synthetic_episode
 from tests.conftest import ROOT
+from tests.fuzz.harness import rewrite
 
 
 def one_line(err: str) -> bool:
@@ -102,54 +100,6 @@ def test_recover_ends_the_prefix_at_a_swapped_repeated_or_missing_chunk(kind, tm
 
 
 # --- finished files with good CRCs but bad content -------------------------------------------------------
-
-def rewrite(src: Path, dst: Path, *, groups=None, episode=None, outcome=None, checksum: bool = True,
-            payload=None) -> Path:
-    """Copy a recording message by message into a new, CRC-valid file, changing what the callbacks say:
-    groups(list of ticks' message lists) -> list; episode(record) / outcome(record) edit the metadata;
-    payload(topic, dict) -> dict | None (None drops the message)."""
-    with open(src, "rb") as f:
-        records = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
-    msgs = list(EpisodeReader(src).raw_messages())
-    ticks: list[list] = []
-    for item in msgs:
-        if not ticks or ticks[-1][0][2].sequence != item[2].sequence:
-            ticks.append([])
-        ticks[-1].append(item)
-    if groups is not None:
-        ticks = groups(ticks)
-    with open(dst, "wb") as f:
-        w = new_mcap_writer(f)
-        w.start(profile="", library=LIBRARY)
-        ep = dict(records["parkpilot.episode"])
-        if episode is not None:
-            episode(ep)
-        w.add_metadata("parkpilot.episode", with_checksum(ep) if checksum else ep)
-        schemas, channels = {}, {}
-        for tick in ticks:
-            for schema, channel, m in tick:
-                data = m.data
-                if payload is not None:
-                    d = payload(channel.topic, json.loads(data))
-                    if d is None:
-                        continue
-                    data = json.dumps(d).encode()
-                if schema.id not in schemas:
-                    schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
-                if channel.id not in channels:
-                    channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
-                                                              schemas[schema.id])
-                w.add_message(channels[channel.id], log_time=m.log_time, data=data,
-                              publish_time=m.publish_time, sequence=m.sequence)
-            finish_open_chunk(w)
-        if "parkpilot.outcome" in records:
-            oc = dict(records["parkpilot.outcome"])
-            if outcome is not None:
-                outcome(oc)
-            w.add_metadata("parkpilot.outcome", with_checksum(oc) if checksum else oc)
-        w.finish()
-    return dst
-
 
 @functools.cache
 def synthetic_file() -> bytes:

@@ -166,8 +166,12 @@ def chunk_spans(data: bytes) -> list[tuple[int, int]]:
     return spans
 
 
-def rewrite(src: Path, dst: Path, *, groups=None, episode=None, outcome=None, checksum=True) -> Path:
-    """A CRC-valid copy of `src` with its ticks regrouped and/or its metadata edited."""
+def rewrite(src: Path, dst: Path, *, groups=None, episode=None, outcome=None, checksum: bool = True,
+            payload=None) -> Path:
+    """Copy a recording message by message into a new, CRC-valid file, changing what the callbacks say:
+    groups(list of ticks' message lists) -> list; episode(record) / outcome(record) edit the metadata;
+    payload(topic, dict) -> dict | None (None drops the message). Shared by the fuzz corpus and the
+    content tests."""
     from mcap.reader import make_reader
 
     from parkpilot.recording import EpisodeReader
@@ -175,8 +179,9 @@ def rewrite(src: Path, dst: Path, *, groups=None, episode=None, outcome=None, ch
     from parkpilot.recording.metadata import with_checksum
     with open(src, "rb") as f:
         records = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    msgs = list(EpisodeReader(src).raw_messages())
     ticks: list[list] = []
-    for item in EpisodeReader(src).raw_messages():
+    for item in msgs:
         if not ticks or ticks[-1][0][2].sequence != item[2].sequence:
             ticks.append([])
         ticks[-1].append(item)
@@ -189,15 +194,22 @@ def rewrite(src: Path, dst: Path, *, groups=None, episode=None, outcome=None, ch
         if episode is not None:
             episode(ep)
         w.add_metadata("parkpilot.episode", with_checksum(ep) if checksum else ep)
-        sids, cids = {}, {}
+        schemas, channels = {}, {}
         for tick in ticks:
             for schema, channel, m in tick:
-                if schema.id not in sids:
-                    sids[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
-                if channel.id not in cids:
-                    cids[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sids[schema.id])
-                w.add_message(cids[channel.id], log_time=m.log_time, data=m.data, publish_time=m.publish_time,
-                              sequence=m.sequence)
+                data = m.data
+                if payload is not None:
+                    d = payload(channel.topic, json.loads(data))
+                    if d is None:
+                        continue
+                    data = json.dumps(d).encode()
+                if schema.id not in schemas:
+                    schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+                if channel.id not in channels:
+                    channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
+                                                              schemas[schema.id])
+                w.add_message(channels[channel.id], log_time=m.log_time, data=data,
+                              publish_time=m.publish_time, sequence=m.sequence)
             finish_open_chunk(w)
         if "parkpilot.outcome" in records:
             oc = dict(records["parkpilot.outcome"])
