@@ -551,9 +551,10 @@ class RunLog:
     def _write(self, *, complete: bool, wall: float | None = None) -> None:
         import json
         rs = [self.results[k] for k in sorted(self.results)]
-        atomic_write_text(self.out / "episodes.jsonl", "".join(json.dumps(r.to_dict()) + "\n" for r in rs))
+        # summary first: whoever reads the log after it never sees a summary older than that log
         atomic_write_text(self.out / "summary.json",
                           json.dumps(self.summary(complete=complete, wall=wall), indent=2) + "\n")
+        atomic_write_text(self.out / "episodes.jsonl", "".join(json.dumps(r.to_dict()) + "\n" for r in rs))
 
 
 def run_jobs(jobs: list[tuple[CollectConfig, int]], workers: int, progress: bool = True, *,

@@ -64,8 +64,11 @@ def test_killed_collect_leaves_no_worker_and_resume_completes_the_run(tmp_path, 
             assert proc.poll() is None, proc.stderr.read()
             assert time.monotonic() < deadline, "no episode finished in time"
             time.sleep(0.1)
+        logged = _logged(out)
         summary = json.loads((out / "summary.json").read_text())
-        assert summary["complete"] is False and summary["episodes"] == len(_logged(out))
+        # summary.json is rewritten before the log, so it counts at least what the log we read held
+        # (another episode may finish between the two reads)
+        assert summary["complete"] is False and summary["episodes"] >= len(logged) >= 1
         workers = [p for p in _children(proc.pid) if _alive(p)]
         assert workers, "expected live worker processes"
         os.kill(proc.pid, signal.SIGKILL)
