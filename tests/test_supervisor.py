@@ -162,9 +162,9 @@ EVENTS: dict[str, tuple[list, dict, tuple | None]] = {
     "obstacle_far": ([lambda t: dict(ultrasonic_ranges=ranges(r1=1.0))], IDLE, None),
     "plan_collision": ([lambda t: dict(ego=ego(t, v=1.0), plan_points=LEFT_TURN,
                                        ultrasonic_ranges=ranges(r0=0.5))], _row(E=(X, x)), ("plan_collision", (E,))),
-    # in P the car cannot move (no arc), but an engaged car's plan would drive into it
+    # reported in P, but D was sent last: the car is about to move forward into it
     "parked_obstacle": ([lambda t: dict(ego=ego(t, v=0.0, gear=Gear.P), ultrasonic_ranges=ranges(r1=0.05))],
-                        _row(E=(X, x), X=(M, d)), ("plan_collision", (E,))),
+                        {m: (X, x) for m in MODES}, ("obstacle_ahead", MODES)),
     "standstill_clear": ([lambda t: dict(ego=ego(t, v=0.0))], _row(X=(M, d)), None),
     "standstill_blocked": ([lambda t: dict(ego=ego(t, v=0.0), ultrasonic_ranges=ranges(r1=CLOSE))], IDLE, None),
     "standstill_held": ([lambda t: dict(ego=ego(t, v=0.0)), lambda t: dict(ego=ego(t + 1.1, v=0.0), t=t + 1.1)],
@@ -391,6 +391,35 @@ def test_emergency_full_brake_at_once_hold_until_standstill_and_clear():
     # in R the obstacle is behind the motion: clear
     out = sup.step(nominal(1.08, ego=ego(1.08, v=0.0, gear=Gear.R), ultrasonic_ranges=ranges(r1=CLOSE)))
     assert out.mode == M and out.events[0].kind == "emergency_clear"
+
+
+def test_in_park_with_park_sent_the_car_cannot_move_into_an_obstacle():
+    sup = Supervisor(SupervisorConfig(), P)
+    parked = dict(ego=ego(0.0, v=0.0, gear=Gear.P), driver_command=Command(0.0, 0.0, 0.0, Gear.P))
+    sup.step(nominal(0.0, **parked))
+    out = sup.step(nominal(0.02, **dict(parked, ego=ego(0.02, v=0.0, gear=Gear.P)),
+                           ultrasonic_ranges=ranges(r1=0.05)))
+    assert out.mode == M and out.collision_distance_m == math.inf
+
+
+def test_a_shift_in_flight_is_judged_and_held_by_the_gear_sent():
+    """Regression: engaged at standstill facing an obstacle, the policy shifts to R to back away. The car
+    still reports D for a tick; judging by the reported gear made it an emergency stop, and the stop's
+    hold sent D again, undoing the shift: the car flipped D/R every tick and never moved."""
+    sup = supervisor_in(E)
+    back = dict(auto_command=Command(0.0, 0.1, 0.0, Gear.R), plan_points=-STRAIGHT)
+    still = dict(back, ultrasonic_ranges=ranges(r1=0.15))
+    out = sup.step(nominal(1.0, ego=ego(1.0, v=0.0, gear=Gear.D), **still))       # R asked, D reported
+    assert out.mode == E and out.command.gear == Gear.R
+    out = sup.step(nominal(1.02, ego=ego(1.02, v=0.0, gear=Gear.D), **still))      # the report lags
+    assert out.mode == E and out.command.gear == Gear.R
+    # an emergency stop during the shift holds the gear sent, not the one reported
+    out = sup.step(nominal(1.04, ego=ego(1.04, v=0.0, gear=Gear.D), ultrasonic_ranges=ranges(r5=0.05), **back))
+    assert out.mode == X and out.command.gear == Gear.R and out.command.brake == 1.0
+    # and asking D again (towards the first obstacle) at standstill is judged forward
+    sup = supervisor_in(E)
+    out = sup.step(nominal(1.0, ego=ego(1.0, v=0.0, gear=Gear.R), ultrasonic_ranges=ranges(r1=0.05)))
+    assert out.mode == X and "obstacle_ahead" in out.reasons
 
 
 def test_emergency_gear_not_passed_while_moving():

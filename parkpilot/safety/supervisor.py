@@ -479,6 +479,16 @@ class Supervisor:
         a = np.asarray(points)
         return a.ndim == 2 and a.shape[1] == 2
 
+    def _gear_to_move_in(self, inp: SupervisorInputs, ego: EgoState, mode: Mode) -> Gear:
+        """At standstill the car moves off in the gear about to be sent, not the one reported: a shift is
+        reported a tick late, and judging by the reported gear would stop a reversal away from the very
+        obstacle the car faces. That is the gear the mode's source asks for, else the one last sent."""
+        source = {Mode.ENGAGED: inp.auto_command, Mode.MANUAL: inp.driver_command,
+                  Mode.OVERRIDING: inp.driver_command}.get(mode)
+        if source is not None and isinstance(source.gear, Gear):
+            return source.gear
+        return self._prev.gear if self._prev is not None else ego.gear
+
     def _emergency(self, inp: SupervisorInputs, ego: EgoState | None, mode: Mode) -> tuple[list[str], bool, float, float]:
         """(trigger reasons, clear, free distance, stopping distance). Needs a finite state: without one
         nothing is known about the motion (and autonomy is soft-stopped by its watchdog)."""
@@ -486,7 +496,8 @@ class Supervisor:
         if ego is None or not all(_finite(getattr(ego, n)) for n in ("v", "wheel_angle")):
             return [], False, math.inf, 0.0
         stop = stopping_distance(ego.v, cfg.emergency_decel, cfg.reaction_s, cfg.stop_margin_m)
-        direction = ego.gear.direction if abs(ego.v) < cfg.limits.standstill_speed else (1 if ego.v > 0 else -1)
+        direction = (self._gear_to_move_in(inp, ego, mode).direction if abs(ego.v) < cfg.limits.standstill_speed
+                     else (1 if ego.v > 0 else -1))
         plan = inp.plan_points if (mode == Mode.ENGAGED and inp.plan_points is not None
                                    and self._plan_shape_ok(inp.plan_points)
                                    and np.all(np.isfinite(np.asarray(inp.plan_points, dtype=float)))) else None
@@ -595,7 +606,9 @@ class Supervisor:
             sw_hold = ego.steering_wheel_angle
         else:
             sw_hold = prev.steering_wheel_angle if prev is not None else 0.0
-        gear = ego.gear if ego is not None else (prev.gear if prev is not None else Gear.P)
+        # Hold the gear last sent, not the reported one: the report lags a shift by a tick, and holding it
+        # would undo the shift (and flip the car between D and R every tick while it stands braked).
+        gear = prev.gear if prev is not None else (ego.gear if ego is not None else Gear.P)
         hold = Command(sw_hold, 0.0, cfg.hold_brake, gear)
         person = inp.driver_command
         if self.mode in (Mode.MANUAL, Mode.OVERRIDING):
