@@ -179,6 +179,31 @@ def test_damaged_checkpoints_are_one_line_errors(trained, one_episode, tmp_path,
     assert rc == 2 and len(err) == 1 and message in err[0] and "Traceback" not in err[0]
 
 
+def test_init_from_starts_a_new_run_from_a_checkpoints_weights(trained, one_episode, tmp_path, capsys):
+    # lr ~ 0: after one step the weights must still be the parent's (a fresh model would differ wholly)
+    cfg = _config(tmp_path, max_steps=1, lr=1e-12, weight_decay=0.0)
+    out = tmp_path / "tuned"
+    assert cli(["train", "--config", str(cfg), "--init-from", str(trained / "last"), "--data", str(one_episode),
+                "--out", str(out), "--quiet"]) == 0
+    parent = ckpt.read_provenance(trained / "last")
+    prov = ckpt.read_provenance(out / "last")
+    assert prov["steps"] == 1 and prov["init_from"]["path"] == str(trained / "last")
+    assert prov["init_from"]["steps"] == parent["steps"]
+    from safetensors.torch import load_file
+    a, b = load_file(str(trained / "last" / ckpt.MODEL_FILE)), load_file(str(out / "last" / ckpt.MODEL_FILE))
+    assert a.keys() == b.keys()
+    params = [k for k in a if not k.endswith(("running_mean", "running_var", "num_batches_tracked"))]
+    assert params and all(torch.allclose(a[k], b[k], atol=1e-6) for k in params)
+    # one or the other; and the source must be a checkpoint
+    capsys.readouterr()
+    assert cli(["train", "--resume", "--init-from", str(trained / "last"), "--data", str(one_episode),
+                "--out", str(out)]) == 2
+    assert cli(["train", "--init-from", str(tmp_path), "--data", str(one_episode),
+                "--out", str(tmp_path / "other")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "--init-from" in err[0] and "provenance.json" in err[1]
+
+
 def test_a_run_is_never_overwritten_and_resume_needs_a_checkpoint(trained, one_episode, tmp_path, capsys):
     assert cli(["train", "--config", str(TINY), "--data", str(one_episode), "--out", str(trained)]) == 2
     assert "already here" in capsys.readouterr().err

@@ -2,6 +2,7 @@
 
     parkpilot train --config configs/cpu.toml --data recordings/expert --out runs/cpu --max-minutes 90
     parkpilot train --out runs/cpu --resume                     # continue after a kill
+    parkpilot train --init-from runs/cpu/best --data ... --out runs/cpu_ft   # fine-tune: a new run
     torchrun --nproc_per_node 2 -m parkpilot train ...          # DistributedDataParallel (gloo on CPU)
 
 Writes into --out: config.toml (resolved), train_log.csv / val_log.csv, curves.png (tensorboard/ when
@@ -22,6 +23,9 @@ def register(sub) -> None:
                    help="recording folders or .mcap files (split by episode into train / validation)")
     p.add_argument("--out", required=True, help="run folder (checkpoints, logs, curves)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--init-from", default=None, metavar="CKPT",
+                   help="start a new run from this checkpoint's weights (fine-tuning: its model and data "
+                        "config, the train config of --config, a fresh optimizer and schedule)")
     p.add_argument("--max-minutes", type=float, default=None, help="stop (and checkpoint) after M minutes")
     p.add_argument("--seed", type=int, default=None, help="override train.seed")
     p.add_argument("--llm", default=None, metavar="PATH",
@@ -55,7 +59,7 @@ def run(args) -> int:
     if not args.data:
         raise ConfigError("give the recordings to train on", field="--data")
     result = train(cfg, args.data, args.out, resume=args.resume, max_minutes=args.max_minutes, llm=args.llm,
-                   progress=not args.quiet)
+                   init_from=args.init_from, progress=not args.quiet)
     if args.json:
         print(json.dumps(result, default=str))
     return 0

@@ -122,12 +122,19 @@ def _detach(memory):
 
 
 def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = False,
-          max_minutes: float | None = None, llm: str | None = None, progress: bool = True,
-          log=print) -> dict:
-    """Train; returns the figures of the last validation (also in provenance.json)."""
+          max_minutes: float | None = None, llm: str | None = None, init_from: str | Path | None = None,
+          progress: bool = True, log=print) -> dict:
+    """Train; returns the figures of the last validation (also in provenance.json).
+
+    `init_from`: a new run that starts from a checkpoint's weights (fine-tuning, a warm restart of the
+    schedule, DAgger rounds): the model and data sections come from that checkpoint (the weights and
+    labels must fit), the train section from `run`; the optimizer and schedule start afresh."""
     rank, world, device = _dist_info()
     out = Path(out)
     last_dir = out / LAST
+    init_dir = Path(init_from) if init_from else None
+    if resume and init_dir is not None:
+        raise ConfigError("--resume continues a run; --init-from starts a new one: give one", field="--init-from")
     if resume:
         if not (last_dir / ckpt.MODEL_FILE).exists():
             raise CheckpointError("nothing to resume: no checkpoint here", source=str(last_dir))
@@ -137,6 +144,13 @@ def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = Fa
             raise ConfigError("a run is already here; pass --resume to continue it or choose another --out",
                               source=str(out))
         cfg = run
+        if init_dir is not None:
+            if llm:
+                raise ConfigError("--init-from takes the language model from the checkpoint; drop --llm",
+                                  field="--llm")
+            ckpt.read_provenance(init_dir)                   # a parkpilot checkpoint, or one line why not
+            base = ckpt.read_run_config(init_dir, RunConfig)
+            cfg = dataclasses.replace(cfg, model=base.model, data=base.data)
         if llm:
             cfg = dataclasses.replace(cfg, model=dataclasses.replace(
                 cfg.model, language=dataclasses.replace(cfg.model.language, pretrained=str(llm))))
@@ -151,16 +165,17 @@ def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = Fa
     if len(train_set) == 0:
         raise ConfigError("no training frames in the given recordings", field="--data")
 
+    weights_dir = last_dir if resume else init_dir        # None: a fresh model
     tokenizer = None
     if cfg.model.use_language:
-        if resume:
-            tokenizer = ckpt.load_tokenizer(last_dir)
+        if weights_dir is not None:
+            tokenizer = ckpt.load_tokenizer(weights_dir)
         elif cfg.model.language.pretrained:
             tokenizer = None                 # the model loads the pretrained folder's own tokenizer
         else:
             tokenizer = train_tokenizer([cfg.model.language.prompt] + train_set.answer_texts(), tc.tokenizer_vocab)
-    # resuming: the weights come from the checkpoint, not from a pretrained folder or backbone file
-    model = ParkingTransformer(cfg.model, tokenizer, load_pretrained=not resume).to(device)
+    # from a checkpoint: the weights come from it, not from a pretrained folder or backbone file
+    model = ParkingTransformer(cfg.model, tokenizer, load_pretrained=weights_dir is None).to(device)
     tokenizer = getattr(model, "tokenizer", tokenizer)
     # with --llm the model reads the pretrained folder's real sizes into model.cfg: the checkpoint keeps
     # those (and no folder path), so it loads anywhere without the folder
@@ -187,6 +202,13 @@ def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = Fa
     memory = model.new_memory(tc.batch_streams, device)
     state = {"step": 0, "epoch": 0, "batch_in_epoch": 0, "elapsed_s": 0.0, "best_val_l2": None,
              "samples": 0}
+    if init_dir is not None:
+        ckpt.load_weights(init_dir, model, map_location=str(device))
+        parent = ckpt.read_provenance(init_dir)
+        state["init_from"] = {"path": str(init_dir), "git_commit": parent.get("git_commit"),
+                              "steps": parent.get("steps"), "samples": parent.get("samples"),
+                              "train_minutes": parent.get("train_minutes")}
+        log(f"starting from the weights of {init_dir} ({parent.get('steps')} steps)")
     if resume:
         ckpt.load_weights(last_dir, model, map_location=str(device))
         saved, tensors = ckpt.load_train_state(last_dir)
@@ -330,6 +352,7 @@ def _provenance(cfg: RunConfig, data_files: list, state: dict, figures: dict, wo
     import platform
     return {"git_commit": ckpt.git_commit(), "seed": cfg.train.seed, "steps": state["step"],
             "epoch": state["epoch"], "samples": state["samples"], "train_minutes": state["elapsed_s"] / 60,
+            "init_from": state.get("init_from"),
             "world_size": world, "data": data_files, "figures": figures, "torch": torch.__version__,
             "machine": platform.platform(), "cpu_count": os.cpu_count(),
             "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
