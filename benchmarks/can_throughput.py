@@ -36,8 +36,8 @@ def capture_frames(seconds: float, seed: int):
     from parkpilot.estimation import Ekf
     from parkpilot.loop import DriveLoop
     from parkpilot.scene import DEFAULT_SCENE, load_scene
-    from parkpilot.sim.can_ecus import SimCanVehicle
     from parkpilot.sim.vehicle import SimVehicleConfig
+    from parkpilot.sim_can import SimCanVehicle
     from parkpilot.types import VehicleParams
     scene, p = load_scene(DEFAULT_SCENE), VehicleParams()
     ep = sample_episode(scene, seed, EpisodeConfig(distance_class="long"), p)
@@ -93,8 +93,8 @@ def tick_times(ticks: int, seed: int) -> dict:
     from parkpilot.estimation import Ekf
     from parkpilot.loop import DriveLoop
     from parkpilot.scene import DEFAULT_SCENE, load_scene
-    from parkpilot.sim.can_ecus import SimCanVehicle
     from parkpilot.sim.vehicle import SimVehicle, SimVehicleConfig
+    from parkpilot.sim_can import SimCanVehicle
     from parkpilot.types import VehicleParams
     scene, p = load_scene(DEFAULT_SCENE), VehicleParams()
     out = {}
@@ -145,8 +145,8 @@ def realtime(seconds: float, seed: int) -> dict:
     from parkpilot.estimation import Ekf
     from parkpilot.loop import DriveLoop
     from parkpilot.scene import DEFAULT_SCENE, load_scene
-    from parkpilot.sim.can_ecus import SimCanVehicle
     from parkpilot.sim.vehicle import SimVehicleConfig
+    from parkpilot.sim_can import SimCanVehicle
     from parkpilot.types import VehicleParams
     scene, p = load_scene(DEFAULT_SCENE), VehicleParams()
     ep = sample_episode(scene, seed, EpisodeConfig(distance_class="long"), p)

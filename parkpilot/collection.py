@@ -181,16 +181,46 @@ def _scene(path: str):
     return _SCENES[path]
 
 
+@dataclass
+class EpisodeStack:
+    """The software stack of one headless episode, between `vehicle.read()` and `vehicle.write()`: the
+    EKF, the autonomous driver (the expert, or the model through PolicyDriver) and the supervisor. The
+    episode runner drives a SimVehicle with it; the process replay (parkpilot/process_replay.py) rebuilds
+    it from a recording's metadata and feeds it the recorded sensor streams."""
+
+    estimator: object
+    driver: object                       # the autonomous driver: `expert` or `policy`
+    supervisor: object
+    expert: object | None = None
+    policy: object | None = None
+
+    def loop(self, vehicle, recorder=None, goal=None):
+        from parkpilot.loop import DriveLoop
+        # The supervisor sits between the driver and the car, as in the app; the loop engages it as soon
+        # as its checks pass (loop.py: auto-engage), and again after a soft stop has handed back.
+        return DriveLoop(vehicle, self.estimator, self.driver, recorder=recorder, goal=goal,
+                         supervisor=self.supervisor, auto_engage=True)
+
+
+def episode_stack(config: CollectConfig, scene, episode, params: VehicleParams, cameras) -> EpisodeStack:
+    """The stack `config` drives `episode` with (`cameras`: the car's calibrations, for the policy)."""
+    from parkpilot.estimation import Ekf
+    from parkpilot.safety.supervisor import Supervisor
+    if config.driver == "policy":
+        from parkpilot.drivers.policy import PolicyDriver
+        policy = PolicyDriver.from_checkpoint(config.policy.checkpoint, episode.target, cameras, params,
+                                              config.policy)
+        return EpisodeStack(Ekf(params), policy, Supervisor(params=params), policy=policy)
+    from parkpilot.drivers.expert import ExpertConfig, ExpertDriver
+    expert = ExpertDriver.for_episode(scene, episode, params, ExpertConfig(park=config.park))
+    return EpisodeStack(Ekf(params), expert, Supervisor(params=params), expert=expert)
+
+
 def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
     """Run, judge and (maybe) record episode `index`. Never raises for a bad episode: a start with no
     free path is a planning failure, anything the car hits a collision."""
-    from parkpilot.drivers.expert import ExpertConfig, ExpertDriver
     from parkpilot.episode import EpisodeConfig, sample_episode
-    from parkpilot.estimation import Ekf
-    from parkpilot.loop import DriveLoop
     from parkpilot.sim.vehicle import SimVehicle, SimVehicleConfig
-
-    from parkpilot.safety.supervisor import Supervisor
 
     t_wall = time.perf_counter()
     scene = _scene(config.scene)
@@ -200,7 +230,7 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
     episode = sample_episode(scene, seed, EpisodeConfig(distance_class=cls), params)
     can_log = None
     if config.vehicle == "sim-can":      # the same simulated car, seen through its CAN bus (CanVehicle)
-        from parkpilot.sim.can_ecus import SimCanVehicle
+        from parkpilot.sim_can import SimCanVehicle
         if config.record and config.can_log:
             can_log = inside(config.out, recording_name(scene.name, seed, config.driver), field="out")
             can_log = can_log.with_name(f"{can_log.stem}.can.{config.can_log}")
@@ -208,16 +238,8 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
                                 log=str(can_log) if can_log else None)      # the loop sets its mode
     else:
         vehicle = SimVehicle(scene, episode, params, SimVehicleConfig(render_cameras=config.cameras))
-    ekf = Ekf(params)
-    expert = policy = None
-    if config.driver == "policy":
-        from parkpilot.drivers.policy import PolicyDriver
-        policy = PolicyDriver.from_checkpoint(config.policy.checkpoint, episode.target, vehicle.cameras, params,
-                                              config.policy)
-        auto = policy
-    else:
-        expert = ExpertDriver.for_episode(scene, episode, params, ExpertConfig(park=config.park))
-        auto = expert
+    stack = episode_stack(config, scene, episode, params, vehicle.cameras)
+    expert, policy, auto = stack.expert, stack.policy, stack.driver
     timeout = config.judge.timeout_s * (config.long_timeout_factor if cls == "long" else 1.0)
     jcfg = JudgeConfig(config.judge.success_position_m, config.judge.success_heading_deg,
                        config.judge.accept_position_m, config.judge.accept_heading_deg, timeout)
@@ -233,10 +255,7 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
         meta = sim_episode_metadata(scene, episode, driver=auto.name, params=params, cameras=vehicle.cameras,
                                     sim_vehicle_config=vehicle.config, extra=extra)
         writer = EpisodeWriter(path, meta)
-    # The supervisor sits between the driver and the car, as in the app; the loop engages it as soon as
-    # its checks pass (loop.py: auto-engage), and again after a soft stop has handed back.
-    loop = DriveLoop(vehicle, ekf, auto, recorder=writer, goal=episode.target,
-                     supervisor=Supervisor(params=params), auto_engage=True)
+    loop = stack.loop(vehicle, recorder=writer, goal=episode.target)
     frames = ticks = 0
     driven: list[tuple[float, float]] = []
     track: list[tuple[float, float, float, float]] = []

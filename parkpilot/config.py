@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import enum
 import tomllib
 import typing
 from pathlib import Path
@@ -54,6 +55,13 @@ def _coerce(tp: Any, value: Any, source: str, path: str) -> Any:
         if not isinstance(value, str):
             raise ConfigError(f"expected a string, got {value!r}", source=source, field=path)
         return value
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        # enums are stored by value (to_dict); read back as the enum, as the code that made them had it
+        try:
+            return tp(value)
+        except ValueError:
+            raise ConfigError(f"expected one of {', '.join(repr(m.value) for m in tp)}, got {value!r}",
+                              source=source, field=path) from None
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"expected a list, got {value!r}", source=source, field=path)

@@ -204,6 +204,9 @@ class DriveLoop:
                           keys=list(keys))
             if events:
                 kwargs["events"] = events
+            frames = getattr(self.vehicle, "tick_frames", None)    # a CAN car: this tick's raw frames
+            if frames is not None:
+                kwargs["can_frames"] = frames()
             self.recorder.write_tick(bundle.t, **kwargs)
         self.last = tick
         return tick

@@ -146,6 +146,22 @@ class CameraFrame:
     image: np.ndarray                    # (H, W, 3) uint8, BGR (OpenCV order)
 
 
+@dataclass(frozen=True, slots=True)
+class CanFrame:
+    """One raw classic-CAN frame a CAN car received (rx) or sent (tx), at `t` on the drive's clock (the
+    vehicle's time origin, like every measurement). Field names are python-can's `Message` attributes.
+    An error frame's `arbitration_id` holds its error class (SocketCAN CAN_ERR_* bits, 0x40 bus-off)."""
+
+    t: float
+    arbitration_id: int
+    data: bytes
+    dlc: int
+    is_rx: bool = True
+    is_extended_id: bool = False
+    is_error_frame: bool = False
+    is_remote_frame: bool = False
+
+
 @dataclass(slots=True)
 class SensorBundle:
     """Everything that arrived since the previous read(), stamped with the time of the read."""

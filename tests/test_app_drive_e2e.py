@@ -1,5 +1,7 @@
 """End to end, headless: posted key events drive the car from a short episode into its slot, the
-episode is saved, `parkpilot inspect` reports its streams and `parkpilot replay --check` reports 0."""
+episode is saved, `parkpilot inspect` reports its streams, `parkpilot replay --check-sim` re-simulates it
+exactly and `parkpilot replay --check` (process replay: the keys through the keyboard, the EKF and the
+supervisor) reports 0 differences."""
 import json
 
 import pytest
@@ -54,7 +56,10 @@ def test_inspect_reports_the_streams(parked, capsys):
 def test_replay_check_is_exact(parked, capsys):
     path = parked[0]["saved"][0]
     assert main(["replay", path, "--check", "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)["check"]
+    c = json.loads(capsys.readouterr().out)["check"]
+    assert c["ok"] and c["differences"] == 0 and c["messages"]["/command/keyboard"] > 100
+    assert main(["replay", path, "--check-sim", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)["check_sim"]
     assert out["ok"] and out["compared"] == out["ticks"] > 100
     assert out["max_position_diff_m"] == 0.0 and out["max_yaw_diff_rad"] == 0.0
     assert out["first_diff_tick"] is None and out["sensor_mismatches"] == 0

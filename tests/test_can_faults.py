@@ -12,8 +12,8 @@ from parkpilot.episode import EpisodeConfig, sample_episode
 from parkpilot.estimation import Ekf
 from parkpilot.loop import DriveLoop
 from parkpilot.safety.supervisor import Supervisor
-from parkpilot.sim.can_ecus import SimCanVehicle
 from parkpilot.sim.vehicle import SimVehicleConfig
+from parkpilot.sim_can import SimCanVehicle
 from parkpilot.types import Command, Gear, VehicleParams
 
 ENABLES = {"STEER_COMMAND": "STEER_REQ_ENABLE", "LONG_COMMAND": "LONG_REQ_ENABLE", "GEAR_COMMAND": "GEAR_REQ_ENABLE"}

@@ -14,8 +14,8 @@ from parkpilot.errors import ConfigError, RecordingError
 from parkpilot.estimation import Ekf
 from parkpilot.evaluation.outcome import JudgeConfig
 from parkpilot.loop import DriveLoop
-from parkpilot.sim.can_ecus import SimCanVehicle
 from parkpilot.sim.vehicle import SimVehicleConfig
+from parkpilot.sim_can import SimCanVehicle
 from parkpilot.types import VehicleParams
 
 
@@ -125,7 +125,8 @@ def test_unreadable_logs(tmp_path):
 
 
 def test_sim_can_recordings_have_the_sim_channels(tmp_path):
-    """Recordings over CAN are like any other (the training reads them the same way)."""
+    """Recordings over CAN are like any other (the training reads them the same way), plus the raw frames
+    on their own channel; a simulator recording has no such channel."""
     from parkpilot.recording import EpisodeReader
     topics = {}
     for vehicle in ("sim", "sim-can"):
@@ -136,4 +137,4 @@ def test_sim_can_recordings_have_the_sim_channels(tmp_path):
         assert r.kept and r.frames > 0
         with EpisodeReader(r.file) as reader:
             topics[vehicle] = set(reader.topics())
-    assert topics["sim"] == topics["sim-can"]
+    assert topics["sim-can"] == topics["sim"] | {"/can/frames"} and "/can/frames" not in topics["sim"]

@@ -9,8 +9,8 @@ import pytest
 
 from parkpilot.collection import CollectConfig, run_episode
 from parkpilot.episode import EpisodeConfig, sample_episode
-from parkpilot.sim.can_ecus import SimCanVehicle
 from parkpilot.sim.vehicle import SimVehicle, SimVehicleConfig
+from parkpilot.sim_can import SimCanVehicle
 from parkpilot.types import Command, Gear, VehicleParams
 
 
@@ -71,6 +71,7 @@ def test_expert_parks_over_can_as_on_sim(index):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)      # 20 episodes, half of them long: ~70 s of two free cores, 4-5 min on busy ones
 def test_expert_tsr_over_can_matches_sim():
     """The issue's check at a smaller size: mixed range, same seeds, TSR within 2 points (here: one
     episode in ten)."""

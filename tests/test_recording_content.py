@@ -175,7 +175,7 @@ def test_metadata_of_the_wrong_type_is_one_line(kind, good, tmp_path, capsys):
         assert one_line(capsys.readouterr().err)
 
 
-@pytest.mark.parametrize("key, value", [("seed", "8"), ("driver", "policy"), ("schema_version", "1.2")])
+@pytest.mark.parametrize("key, value", [("seed", "8"), ("driver", "policy"), ("schema_version", "1.1")])
 def test_a_flipped_metadata_value_fails_its_checksum(key, value, good, tmp_path, capsys):
     bad = rewrite(good, tmp_path / "bad.mcap", episode=_set_json(key, value), checksum=False)
     with pytest.raises(RecordingError, match="checksum"):
@@ -190,7 +190,7 @@ def test_a_flipped_metadata_value_fails_its_checksum(key, value, good, tmp_path,
     assert not (tmp_path / "bad2.mcap").exists()
 
 
-# --- replay --check: every tick's full ground truth ------------------------------------------------------
+# --- replay --check-sim: every tick's full ground truth --------------------------------------------------
 
 @pytest.fixture(scope="module")
 def expert_recording(tmp_path_factory) -> Path:
@@ -217,11 +217,11 @@ def _half(d):
     ("half the ground truth", _truth(_half)),
 ])
 def test_replay_check_fails_on_any_difference_or_uncompared_tick(kind, edit, expert_recording, tmp_path, capsys):
-    assert main(["replay", str(expert_recording), "--check", "--json"]) == 0
+    assert main(["replay", str(expert_recording), "--check-sim", "--json"]) == 0
     capsys.readouterr()
     bad = rewrite(expert_recording, tmp_path / "bad.mcap", payload=edit)
-    assert main(["replay", str(bad), "--check", "--json"]) == 1, kind
-    check = json.loads(capsys.readouterr().out)["check"]
+    assert main(["replay", str(bad), "--check-sim", "--json"]) == 1, kind
+    check = json.loads(capsys.readouterr().out)["check_sim"]
     assert not check["ok"] and check["first_diff_tick"] is not None
     if kind == "half the ground truth":
         assert check["uncompared_ticks"] > 0 and check["compared"] < check["ticks"]

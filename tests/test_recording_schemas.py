@@ -1,6 +1,7 @@
-"""Every message of recordings that `collect` and `drive` write validates against its own channel's
-declared JSON schema (a JSON-Schema validator, message by message), nulls included: ultrasonic "no echo"
-and the keyboard drive's pose before the estimator's first fix."""
+"""Every message of recordings that `collect` (on the simulator, and over sim-can with its raw CAN frames)
+and `drive` write validates against its own channel's declared JSON schema (a JSON-Schema validator,
+message by message), nulls included: ultrasonic "no echo" and the keyboard drive's pose before the
+estimator's first fix."""
 from __future__ import annotations
 
 import json
@@ -50,6 +51,18 @@ def test_collect_recording_validates_against_its_schemas(tmp_path):
     assert any(t.startswith("/camera/") for t in topics) and "/sensors/ultrasonic" in topics
     nulls = validate_every_message(path)
     assert nulls["/sensors/ultrasonic"] > 0            # "no echo" values are there, and validate
+
+
+def test_sim_can_recording_validates_against_its_schemas(tmp_path):
+    """A drive over CAN adds its raw frames (/can/frames) to the channels above: they validate too. A
+    short episode (3 s, cameras on): every CAN frame is a message, ~1,200 a second."""
+    from parkpilot.collection import CollectConfig, run_episode
+    from parkpilot.evaluation.outcome import JudgeConfig
+    r = run_episode(CollectConfig(scene=COMPACT, episodes=1, range="short", seed=2, out=str(tmp_path),
+                                  keep_all=True, vehicle="sim-can", judge=JudgeConfig(timeout_s=3.0)), 0)
+    topics = EpisodeReader(r.file).topics()
+    assert topics["/can/frames"] > 1000 and any(t.startswith("/camera/") for t in topics)
+    validate_every_message(Path(r.file))
 
 
 def test_drive_recording_validates_against_its_schemas(tmp_path):

@@ -1,5 +1,7 @@
-"""`parkpilot replay`: determinism check (and that it catches a difference), playing the recorded
-streams through the EKF (also for real-car recordings without ground truth or scene), video."""
+"""`parkpilot replay`: the physics determinism check (--check-sim, and that it catches a difference), the
+process replay of a fresh drive (--check), playing the recorded streams through the EKF (also for
+real-car recordings without ground truth or scene), video. The process replay's own tests:
+test_process_replay.py."""
 import dataclasses
 import json
 
@@ -63,15 +65,23 @@ def test_check_catches_a_changed_command(recording, tmp_path, capsys):
             kw["final"] = Command(c.steering_wheel_angle, 0.0, 1.0, c.gear)     # a brake nobody pressed
         return kw
     bad = rewrite(recording, tmp_path / "bad.mcap", tick_fn=tamper)
-    assert main(["replay", str(bad), "--check", "--json"]) == 1
-    out = json.loads(capsys.readouterr().out)["check"]
+    assert main(["replay", str(bad), "--check-sim", "--json"]) == 1
+    out = json.loads(capsys.readouterr().out)["check_sim"]
     assert not out["ok"] and out["max_position_diff_m"] > 0.01
     assert out["first_diff_tick"] == 61                       # the command acts during the next read
 
 
 def test_check_needs_a_simulator_recording(real_car, capsys):
-    assert main(["replay", str(real_car), "--check"]) == 2
+    assert main(["replay", str(real_car), "--check-sim"]) == 2
     assert "no ground truth" in capsys.readouterr().err
+
+
+def test_process_replay_of_a_fresh_drive_and_of_the_same_drive_as_a_real_car(recording, real_car, capsys):
+    # the keyboard needs no scene: a real car's keyboard drive re-runs as well (no ground truth read)
+    for path in (recording, real_car):
+        assert main(["replay", str(path), "--check", "--json"]) == 0
+        c = json.loads(capsys.readouterr().out)["check"]
+        assert c["ok"] and c["ticks"] == 150 and c["messages"]["/command/keyboard"] == 150
 
 
 def test_check_names_the_missing_episode_config(recording, tmp_path):

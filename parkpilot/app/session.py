@@ -24,12 +24,13 @@ from typing import Any
 
 from parkpilot.episode import Episode, EpisodeConfig, sample_episode
 from parkpilot.errors import RecordingError
+from parkpilot.estimation.warmup import SensorPassThrough, WarmupEstimator
 from parkpilot.evaluation.outcome import JudgeConfig, Judgement, Outcome, judge, slot_errors
 from parkpilot.geometry import Pose2
 from parkpilot.loop import DriveLoop, Tick
 from parkpilot.paths import inside
 from parkpilot.scene import DEFAULT_SCENE, Scene, load_scene
-from parkpilot.types import Gear, VehicleParams
+from parkpilot.types import VehicleParams
 
 KEYBOARD_MODE = "manual"
 
@@ -70,49 +71,6 @@ def _pdc_groups(vehicle) -> list[str] | None:
         name = getattr(m, "name", "")
         out.append("front" if name.startswith("front") else "rear" if name.startswith("rear") else "side")
     return out
-
-
-class WarmupEstimator:
-    """Wraps an estimator that returns None until it is initialised (the EKF waits for its first GNSS
-    fix): until then it hands the loop an EgoState with an unknown (NaN) pose and the measured speed and
-    gear, so the driver and the command limits always get a state. Never uses ground truth."""
-
-    def __init__(self, inner):
-        self.inner = inner
-        self._raw = SensorPassThrough()
-
-    def process(self, bundle):
-        raw = self._raw.process(bundle)
-        ego = self.inner.process(bundle)
-        if ego is not None:
-            return ego
-        nan = math.nan
-        return dataclasses.replace(raw, x=nan, y=nan, yaw=nan)
-
-
-class SensorPassThrough:
-    """Stand-in estimator (latest raw measurements, no filtering) for when no EKF is available. Never
-    uses ground truth."""
-
-    def __init__(self):
-        self.x = self.y = self.yaw = self.v = self.sw = self.th = self.br = 0.0
-        self.gear = Gear.P
-
-    def process(self, bundle):
-        from parkpilot.types import EgoState
-        if bundle.gnss:
-            g = bundle.gnss[-1]
-            self.x, self.y, self.yaw = g.x, g.y, g.yaw
-        if bundle.wheel_speed:
-            self.v = bundle.wheel_speed[-1].speed
-        if bundle.steering:
-            self.sw = bundle.steering[-1].steering_wheel_angle
-        if bundle.pedals:
-            self.th, self.br = bundle.pedals[-1].throttle, bundle.pedals[-1].brake
-        if bundle.gear:
-            self.gear = bundle.gear[-1].gear
-        return EgoState(bundle.t, self.x, self.y, self.yaw, self.v, steering_wheel_angle=self.sw,
-                        throttle=self.th, brake=self.br, gear=self.gear)
 
 
 @dataclass(frozen=True)
@@ -183,7 +141,7 @@ class DriveSession:
             return CanVehicle(self.options.can or CanVehicleConfig(), params=self.params)
         cfg = self._vehicle_config or SimVehicleConfig(render_cameras=self.options.render_cameras)
         if self.options.vehicle == "sim-can":
-            from parkpilot.sim.can_ecus import SimCanVehicle
+            from parkpilot.sim_can import SimCanVehicle
             return SimCanVehicle(self.scene, episode, self.params, cfg)   # the loop sets its mode
         return SimVehicle(self.scene, episode, self.params, cfg)
 

@@ -9,7 +9,6 @@ object on the last line).
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 from parkpilot.commands.drive import _int_in
@@ -58,13 +57,15 @@ def run(args) -> int:
         summary = json.loads((Path(args.out) / "summary.json").read_text())
     else:
         summary = run_summary(config, results, wall)
-    print_summary(summary, file=sys.stdout)
+    print_summary(summary)
     if args.json:
         print(json.dumps(summary))
     return 0
 
 
-def print_summary(s: dict, file=sys.stdout) -> None:
+def print_summary(s: dict, file=None) -> None:
+    # file None: print's own default, the sys.stdout of the call (a default of sys.stdout would bind the
+    # stream of the first import, which a test's captured and closed stream can be)
     n = s["episodes"]
     print(f"episodes {n}: success {s['success']} (tsr {100 * s['tsr']:.1f}%), accepted {s['accepted']} "
           f"({100 * s['accept_rate']:.1f}%), collisions {s['collisions']}, planning failures "

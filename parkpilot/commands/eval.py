@@ -3,8 +3,9 @@
     parkpilot eval --model runs/x/last --range short --episodes 100 --seed 1000000 --workers 2 --out eval/x
     parkpilot eval --expert --range long --episodes 100 --out eval/expert_long --no-cameras
 
-Each episode runs through the SAME episode runner as `collect` (collection.run_episode: SimVehicle + EKF
-+ the driver + the safety Supervisor in the DriveLoop, judged by evaluation/outcome.py); the expert is
+Each episode runs through the SAME episode runner as `collect` (collection.run_episode: SimVehicle, or
+with --vehicle sim-can the simulated car behind its CAN bus, + EKF + the driver + the safety Supervisor
+in the DriveLoop, judged by evaluation/outcome.py); the expert is
 evaluated by the same code as the reference row. Writes DIR/episodes.csv (a row per episode), one
 recording per episode, DIR/summary.json (the paper's metrics, evaluation/closed_loop.py), DIR/paths.png
 (the driven paths over the lot) and DIR/eval_config.toml; prints the summary (with --json: one JSON
@@ -58,6 +59,9 @@ def register(sub) -> None:
                         "its measured latency")
     p.add_argument("--planning-hz", type=float, default=10.0, help="planning rate (default 10 Hz)")
     p.add_argument("--workers", type=_int_in(1, 256), default=1, help="parallel worker processes")
+    p.add_argument("--vehicle", choices=("sim", "sim-can"), default="sim",
+                   help="sim: the simulator directly; sim-can: the simulated car's ECUs on a virtual CAN bus, "
+                        "driven through CanVehicle as a real car is (the same vehicles as collect --vehicle)")
     p.add_argument("--out", required=True, help="output folder (must not hold an earlier evaluation)")
     p.add_argument("--no-cameras", action="store_true",
                    help="do not render cameras (the expert, or a no-cameras model: much faster)")
@@ -107,6 +111,8 @@ def command_line(args) -> str:
         parts += ["--planning-hz", str(args.planning_hz)]
     if args.no_cameras:
         parts.append("--no-cameras")
+    if args.vehicle != "sim":
+        parts += ["--vehicle", args.vehicle]
     return " ".join(parts + ["--workers", str(args.workers), "--out", str(args.out)])
 
 
@@ -123,7 +129,7 @@ def build_config(args):
     return CollectConfig(scene=args.scene, episodes=args.episodes, range=args.range, seed=args.seed,
                          workers=args.workers, out=args.out, keep_all=True, cameras=not args.no_cameras,
                          record=not args.no_record, keep_paths=True, judge=judge,
-                         driver="policy" if args.model else "expert", policy=policy)
+                         driver="policy" if args.model else "expert", policy=policy, vehicle=args.vehicle)
 
 
 def run(args) -> int:
@@ -142,7 +148,7 @@ def run(args) -> int:
     meta: dict = {"driver": "policy" if args.model else "expert", "checkpoint": args.model, "ablate": args.ablate,
                   "corrupt": args.corrupt, "corrupt_camera": args.corrupt_camera if args.corrupt else None,
                   "planner_latency_s": args.planner_latency, "planning_hz": args.planning_hz if args.model else None,
-                  "command": command_line(args)}
+                  "vehicle": args.vehicle, "command": command_line(args)}
     if args.model:
         from parkpilot.learning import checkpoint as ckpt
         prov = ckpt.read_provenance(args.model)
@@ -192,7 +198,9 @@ def _f(v, fmt: str, scale: float = 1.0) -> str:
     return "-" if v is None else format(v * scale, fmt)
 
 
-def print_summary(s: dict, file=sys.stdout) -> None:
+def print_summary(s: dict, file=None) -> None:
+    # file None: print's own default, the sys.stdout of the call (a default of sys.stdout would bind the
+    # stream of the first import, which a test's captured and closed stream can be)
     who = s.get("checkpoint") or "expert"
     extra = ", ".join(x for x in (f"ablation {s['ablate']}" if s.get("ablate") else "",
                                   f"corrupt {s['corrupt']} ({s['corrupt_camera']})" if s.get("corrupt") else "") if x)

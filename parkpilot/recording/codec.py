@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from parkpilot.recording.records import CompressedFrame, KeyEvent, TickStamp
-from parkpilot.types import (CameraFrame, Command, EgoState, Gear, GearSample, GnssSample, ImuSample,
+from parkpilot.types import (CameraFrame, CanFrame, Command, EgoState, Gear, GearSample, GnssSample, ImuSample,
                              PedalSample, SteeringSample, UltrasonicSample, VehicleTruth,
                              WheelSpeedSample)
 
@@ -41,6 +41,7 @@ MODE = "/supervisor/mode"
 SUPERVISOR_EVENTS = "/supervisor/events"   # schema 1.1: mode changes, refusals, takeovers, with reasons
 KEYS = "/input/keys"
 GROUND_TRUTH = "/ground_truth/vehicle"   # simulator truth: labels/metrics only, never a driver input
+CAN_FRAMES = "/can/frames"               # schema 1.2: a CAN car's raw frames, rx and tx (decoded streams too)
 
 # SensorBundle list field -> topic
 SENSOR_TOPICS = {"imu": IMU, "wheel_speed": WHEEL_SPEED, "steering": STEERING, "pedals": PEDALS,
@@ -187,6 +188,14 @@ def encode_key(k: KeyEvent) -> dict:
     return {"timestamp": stamp(k.t), "t": k.t, "key": str(k.key), "down": bool(k.down)}
 
 
+def encode_can_frame(f: CanFrame) -> dict:
+    # `timestamp` (and the log time) cannot go below 0: a frame queued before the vehicle opened keeps
+    # its exact (negative) `t` only
+    return {"timestamp": stamp(max(f.t, 0.0)), "t": f.t, "id": f.arbitration_id, "extended": f.is_extended_id,
+            "remote": f.is_remote_frame, "error": f.is_error_frame, "dlc": f.dlc, "data": bytes(f.data).hex(),
+            "direction": "rx" if f.is_rx else "tx"}
+
+
 def encode_truth(v: VehicleTruth) -> dict:
     return {"timestamp": stamp(v.t), "t": v.t, "x": _num(v.x), "y": _num(v.y), "yaw": _num(v.yaw),
             "v": _num(v.v), "yaw_rate": _num(v.yaw_rate), "accel": _num(v.accel),
@@ -231,6 +240,9 @@ _DECODERS: dict[str, Callable[[dict], Any]] = {
     "parkpilot.SupervisorEvent": lambda d: {"t": float(d["t"]), "kind": str(d["kind"]), "from": str(d["from"]),
                                             "to": str(d["to"]), "reasons": [str(r) for r in d["reasons"]]},
     "parkpilot.KeyEvent": lambda d: KeyEvent(float(d["t"]), str(d["key"]), bool(d["down"])),
+    "parkpilot.CanFrame": lambda d: CanFrame(float(d["t"]), int(d["id"]), bytes.fromhex(d["data"]), int(d["dlc"]),
+                                             {"rx": True, "tx": False}[d["direction"]], bool(d["extended"]),
+                                             bool(d["error"]), bool(d["remote"])),
     "parkpilot.VehicleTruth": lambda d: VehicleTruth(
         float(d["t"]), _f(d["x"]), _f(d["y"]), _f(d["yaw"]), _f(d["v"]), _f(d["yaw_rate"]),
         _f(d["accel"]), _f(d["wheel_angle"]), _f(d["steering_wheel_angle"]), _f(d["throttle"]),
@@ -348,6 +360,20 @@ _SCHEMAS: dict[str, dict] = {
                                    x=_NUM, y=_NUM, yaw=_NUM, v=_NUM, yaw_rate=_NUM, accel=_NUM,
                                    wheel_angle=_NUM, steering_wheel_angle=_NUM, throttle=_NUM,
                                    brake=_NUM, gear=_GEAR),
+    "parkpilot.CanFrame": _obj(
+        "parkpilot.CanFrame", "A raw CAN frame a CAN car received (rx) or sent (tx) (schema 1.2); t on the drive's "
+        "clock, may be < 0 for a frame queued before the vehicle opened (timestamp then 0)",
+        t={"type": "number", "description": "receive or send time, s (exact float)"},
+        id={"type": "integer", "minimum": 0, "maximum": 0x1FFFFFFF,
+            "description": "arbitration ID; for an error frame its error class (SocketCAN CAN_ERR_* bits, "
+                           "0x40 bus-off)"},
+        extended={"type": "boolean", "description": "29-bit ID"},
+        remote={"type": "boolean", "description": "remote transmission request"},
+        error={"type": "boolean", "description": "an error frame (a bus error the interface reported)"},
+        dlc={"type": "integer", "minimum": 0, "maximum": 64,
+             "description": "data length as python-can gives it (classic CAN: 0..8 bytes)"},
+        data={"type": "string", "pattern": "^([0-9a-f]{2})*$", "description": "payload bytes, hex"},
+        direction={"type": "string", "enum": ["rx", "tx"]}),
     IMAGE_SCHEMA: {
         "$schema": JSON_SCHEMA_DIALECT,
         "title": IMAGE_SCHEMA, "description": "A compressed image", "type": "object",
@@ -373,7 +399,7 @@ def schema_for_topic(topic: str) -> str:
              GEAR: "parkpilot.GearSample", GNSS: "parkpilot.GnssSample",
              ULTRASONIC: "parkpilot.UltrasonicSample", EGO: "parkpilot.EgoState",
              MODE: "parkpilot.SupervisorMode", SUPERVISOR_EVENTS: "parkpilot.SupervisorEvent", KEYS: "parkpilot.KeyEvent",
-             GROUND_TRUTH: "parkpilot.VehicleTruth"}
+             GROUND_TRUTH: "parkpilot.VehicleTruth", CAN_FRAMES: "parkpilot.CanFrame"}
     if topic in fixed:
         return fixed[topic]
     if topic.startswith(CAMERA_PREFIX):
@@ -383,5 +409,6 @@ def schema_for_topic(topic: str) -> str:
     raise KeyError(topic)
 
 
-# binascii.Error is a ValueError; listed so readers know base64 failures land there too
-PAYLOAD_ERRORS = (ValueError, KeyError, TypeError, LookupError, binascii.Error, RecursionError)
+# binascii.Error is a ValueError; listed so readers know base64 failures land there too. OverflowError:
+# int() of an infinite number (JSON 1e999) where an integer (an index, a CAN ID) belongs
+PAYLOAD_ERRORS = (ValueError, KeyError, TypeError, LookupError, binascii.Error, RecursionError, OverflowError)

@@ -168,6 +168,7 @@ class _TickParts:
         self.commands: dict = {}
         self.keys: list = []
         self.events: list = []
+        self.can_frames: list = []
         self.count = 0
 
     def add(self, topic: str, value) -> None:
@@ -192,6 +193,8 @@ class _TickParts:
             self.truth = value
         elif topic == codec.SUPERVISOR_EVENTS:
             self.events.append(value)
+        elif topic == codec.CAN_FRAMES:
+            self.can_frames.append(value)
 
     def build(self, stamp: TickStamp) -> Tick:
         bundle = None
@@ -200,7 +203,7 @@ class _TickParts:
                                   cameras=self.cameras, **self.sensors)
         return Tick(index=stamp.index, t=stamp.t, bundle=bundle, ego=self.ego, commands=self.commands,
                     final=self.final, mode=self.mode, truth=self.truth, keys=self.keys,
-                    events=self.events)
+                    events=self.events, can_frames=self.can_frames)
 
 
 def _maybe_json(text: str):

@@ -10,7 +10,8 @@ from parkpilot.errors import RecordingError
 
 # 1.1: /supervisor/events (parkpilot.SupervisorEvent); /supervisor/mode carries the supervisor's real
 #      mode (manual | engaged | overriding | soft_stop | emergency_stop) instead of a fixed label.
-SCHEMA_VERSION = "1.1"
+# 1.2: /can/frames (parkpilot.CanFrame): the raw frames of drives over CAN, besides the decoded streams.
+SCHEMA_VERSION = "1.2"
 READABLE_MAJOR = 1
 
 

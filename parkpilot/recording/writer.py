@@ -27,7 +27,7 @@ from parkpilot.recording.metadata import (EPISODE_RECORD, OUTCOME_RECORD, Episod
                                           outcome_record, sha256_text)
 from parkpilot.recording.records import KeyEvent, TickStamp
 from parkpilot.recording.versioning import SCHEMA_VERSION
-from parkpilot.types import Command, EgoState, SensorBundle, VehicleTruth
+from parkpilot.types import CanFrame, Command, EgoState, SensorBundle, VehicleTruth
 
 PARTIAL_SUFFIX = ".partial"
 
@@ -123,10 +123,12 @@ class EpisodeWriter:
                    commands: Mapping[str, Command] | None = None, final: Command | None = None,
                    mode: str | None = None, truth: VehicleTruth | None = None,
                    keys: Iterable[KeyEvent] | None = None,
-                   events: Iterable[dict] | None = None) -> None:
+                   events: Iterable[dict] | None = None,
+                   can_frames: Iterable[CanFrame] | None = None) -> None:
         """Record one tick at time `t` (monotonic s). Every argument but t may be None/empty.
 
         `events`: the supervisor's events of this tick (SupervisorEvent.to_dict()), on /supervisor/events.
+        `can_frames`: a CAN car's raw frames of this tick (received and sent), on /can/frames.
         Everything is encoded before anything is written, so bad input (ValueError) leaves no half
         tick behind; the `/tick` stamp goes last and commits the tick."""
         self._require("open")
@@ -157,6 +159,8 @@ class EpisodeWriter:
             add(codec.KEYS, key.t, codec.encode_key(key))
         for event in events or ():
             add(codec.SUPERVISOR_EVENTS, t, codec.encode_supervisor_event(event))
+        for frame in can_frames or ():
+            add(codec.CAN_FRAMES, max(frame.t, 0.0), codec.encode_can_frame(frame))
         if truth is not None:
             add(codec.GROUND_TRUTH, truth.t, codec.encode_truth(truth))
         add(codec.TICK, t, codec.encode_tick(TickStamp(t, self.ticks, None if bundle is None

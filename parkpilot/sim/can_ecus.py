@@ -1,16 +1,15 @@
-"""The simulated car's ECUs on a CAN bus, and the simulator over CAN (`--vehicle sim-can`).
+"""The simulated car's ECUs on a CAN bus (the car behind `--vehicle sim-can`).
 
 `CanEcuSimulator` plays the car on a python-can bus from the simulated world: every control period it
 takes the command frames parkpilot sent (checked like a by-wire gateway checks them: checksum, counter,
-timeout, heartbeat), acts on them, steps the physics and sends the sensor messages of the reference
-car's DBC at their real periods, each frame stamped with its simulated transmit time (the sensor
-sample's validity time plus the sensor's latency). Cameras are not on CAN: their frames come from the
-renderer, as a real car's come from USB/GMSL cameras.
+timeout, heartbeat), acts on them, steps the physics and sends the sensor messages of the car's DBC at
+their real periods, each frame stamped with its simulated transmit time (the sensor sample's validity
+time plus the sensor's latency). Cameras are not on CAN: their frames come from the renderer, as a real
+car's come from USB/GMSL cameras. `RealtimeEcus` runs it on the wall clock in its own thread.
 
-`SimCanVehicle` is the Vehicle port for the whole stack: the ECU simulator on one end of an in-process
-`virtual` bus and a `CanVehicle` (the real-car code, unchanged) on the other, in lockstep with the
-simulated clock. Ground truth (`truth()`, `new_collisions`, `world`) stays available for labels and
-judging, as with SimVehicle.
+The DBC is not read here: the car's codec (parkpilot/vehicle/codec.py CarCodec) is injected, and the
+wiring with CanVehicle on the other end of the bus (`SimCanVehicle`) lives in parkpilot/sim_can.py,
+above both packages.
 
 Faults can be injected (`inject(...)`) for the integrity tests: bad checksum, repeated or skipped
 counter, a dropped message, a frozen payload, an out-of-range value, bus-off, error frames, a babbling
@@ -18,14 +17,12 @@ node, a by-wire fault, and the person's inputs (brake pedal, accelerator, steeri
 """
 from __future__ import annotations
 
-import itertools
 import math
 import threading
 import time
 from dataclasses import dataclass
 
 from parkpilot.types import CameraFrame, Command, Gear, SensorBundle, VehicleParams
-from parkpilot.vehicle.codec import ACTUATING_STATES, AUTONOMY_STATES, GEARS, NO_ECHO_RAW, CarCodec, default_codec
 
 FAULT_KINDS = ("checksum", "counter_repeat", "counter_skip", "drop", "frozen", "out_of_range", "bus_off",
                "error_frames", "babbling", "bywire_fault")
@@ -33,7 +30,6 @@ DRIVER_INPUTS = ("driver_torque", "driver_brake", "driver_throttle")
 COMMAND_TIMEOUT_S = 0.1                  # the gateway drops parkpilot's requests after this silence
 FAULT_HOLD_BRAKE = 0.4                   # what the gateway brakes with after a command timeout
 CAN_ERR_BUSOFF, CAN_ERR_CRTL = 0x40, 0x04
-_channels = itertools.count()
 
 
 @dataclass
@@ -54,10 +50,12 @@ class Injection:
 
 
 class CanEcuSimulator:
-    def __init__(self, sim, bus, codec: CarCodec | None = None):
-        """sim: a SimVehicle (its world, sensors and renderer are used; its read() is not)."""
+    def __init__(self, sim, bus, codec):
+        """sim: a SimVehicle (its world, sensors and renderer are used; its read() is not). codec: the
+        car's CarCodec (parkpilot/vehicle/codec.py), injected by the wiring (parkpilot/sim_can.py) so
+        that sim imports nothing from vehicle: frames are encoded and decoded through it alone."""
         self.sim, self.bus = sim, bus
-        self.codec = codec or default_codec()
+        self.codec = codec
         self.params: VehicleParams = sim.params
         cfg = sim.sensors.config
         self.latency = {"ESC_IMU": cfg.imu.latency_s if cfg.imu else 0.0,
@@ -143,8 +141,9 @@ class CanEcuSimulator:
     def _actuation(self, t: float) -> Command:
         hb = self._fresh("HEARTBEAT", t)
         raw = int(hb["AUTONOMY_STATE"]) if hb is not None else 0
-        state = AUTONOMY_STATES[raw] if raw < len(AUTONOMY_STATES) else "manual"     # unknown state: manual
-        want = state in ACTUATING_STATES
+        states = self.codec.autonomy_states
+        state = states[raw] if raw < len(states) else "manual"     # unknown state: manual
+        want = state in self.codec.actuating_states
         steer, lng, gear = (self._fresh(n, t) for n in ("STEER_COMMAND", "LONG_COMMAND", "GEAR_COMMAND"))
         if self._was_engaged and (hb is None or (want and (steer is None or lng is None))):
             self.bywire_fault_code = self.bywire_fault_code or 1      # parkpilot went silent while in control
@@ -163,7 +162,7 @@ class CanEcuSimulator:
             thr, brk = lng["THROTTLE_REQ"], lng["BRAKE_REQ"]
         else:
             thr, brk = p.throttle, p.brake
-        g = Gear(GEARS[int(gear["GEAR_REQ"])]) if self.gear_engaged else p.gear
+        g = Gear(self.codec.gears[int(gear["GEAR_REQ"])]) if self.gear_engaged else p.gear
         if self.bywire_fault_code and not self.long_engaged:
             brk = max(brk, FAULT_HOLD_BRAKE)
         pressed = self._injection("driver_brake", t)
@@ -268,7 +267,8 @@ class CanEcuSimulator:
             if inj is not None:
                 person_thr = inj.value
             self._send("POWERTRAIN", {"ACCEL_PEDAL": _clip(person_thr, 1, 0), "BRAKE_PEDAL": _clip(person_brake, 1, 0),
-                                      "BRAKE_SWITCH": int(person_brake > 0.02), "GEAR": GEARS.index(truth.gear.value),
+                                      "BRAKE_SWITCH": int(person_brake > 0.02),
+                                      "GEAR": self.codec.gears.index(truth.gear.value),
                                       "THROTTLE_ACTUAL": _clip(s.throttle, 1, 0), "BRAKE_ACTUAL": _clip(s.brake, 1, 0)},
                        s.t + lat["POWERTRAIN"])
         gnss = b.gnss
@@ -291,9 +291,10 @@ class CanEcuSimulator:
                     self._send("GNSS_POSITION", {"POS_X": 0.0, "POS_Y": 0.0}, stamp)
                     self._send("GNSS_HEADING", {"HEADING": 0.0, "SIGMA_XY": 2.55, "SIGMA_HEADING": 0.051,
                                                 "AGE": lat["GNSS"], "FIX_VALID": 0}, stamp)
+        no_echo = self.codec.no_echo_raw * 0.01
         for s in b.ultrasonic:
-            r = [x if math.isfinite(x) else NO_ECHO_RAW * 0.01 for x in s.ranges]
-            r += [NO_ECHO_RAW * 0.01] * (12 - len(r))
+            r = [x if math.isfinite(x) else no_echo for x in s.ranges]
+            r += [no_echo] * (12 - len(r))
             stamp = s.t + lat["PDC"]
             c = self._counters["PDC_SIDE"]
             for k, name in enumerate(("PDC_FRONT", "PDC_REAR", "PDC_SIDE")):
@@ -343,7 +344,7 @@ class _DelayedBus:
         return self.bus.recv(timeout=timeout)
 
 
-class _RealtimeEcus(threading.Thread):
+class RealtimeEcus(threading.Thread):
     """Runs the ECU simulator on the wall clock: each control period is simulated one period ahead of
     the wall clock and its frames go out at their simulated transmit times (sim t = wall - t0), so the
     CanVehicle on the other end sees what it sees on a car: frames trickling in, stamped on arrival."""
@@ -378,105 +379,3 @@ class _RealtimeEcus(threading.Thread):
     def stop(self) -> None:
         self.stop_flag.set()
         self.join(timeout=1.0)
-
-
-class SimCanVehicle:
-    """The simulator over CAN: ECU simulator <-> virtual bus <-> CanVehicle, in lockstep (default) or,
-    with realtime=True, on the wall clock (the ECUs in their own thread, CanVehicle pacing its reads as
-    on the car and stamping frames on arrival)."""
-
-    def __init__(self, scene, episode, params: VehicleParams | None = None, config=None, *, profile=None,
-                 log: str | None = None, autonomy: str = "manual", channel: str | None = None, integrity=None,
-                 sensors=None, rig=None, renderer=None, realtime: bool = False):
-        import can
-
-        from parkpilot.sim.vehicle import SimVehicle, SimVehicleConfig
-        from parkpilot.vehicle.can import CanVehicle, CanVehicleConfig
-        from parkpilot.vehicle.integrity import IntegrityConfig
-        config = config or SimVehicleConfig()
-        self.sim = SimVehicle(scene, episode, params, config, sensors=sensors, rig=rig, renderer=renderer)
-        self.config = config
-        self.params = self.sim.params
-        self.cameras = self.sim.cameras
-        self.channel = channel or f"parkpilot-sim-can-{next(_channels)}"
-        self.realtime = realtime
-        self.car_bus = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=not realtime)
-        self.bus = can.Bus(interface="virtual", channel=self.channel, preserve_timestamps=not realtime)
-        codec = default_codec(profile)
-        self.ecus = CanEcuSimulator(self.sim, self.car_bus, codec)
-        self._lock = threading.Lock()
-        self._thread = None
-        cfg = CanVehicleConfig(interface="virtual", channel=self.channel, profile=profile,
-                               control_period=config.control_period, realtime=realtime, log=log,
-                               integrity=integrity or IntegrityConfig())
-        if realtime:
-            t0 = time.time()
-            self.can = CanVehicle(cfg, bus=self.bus, time_origin=t0, params=self.params)
-        else:
-            self.can = CanVehicle(cfg, bus=self.bus, clock=lambda: self.sim.world.t, time_origin=0.0,
-                                  params=self.params)
-        self.can.set_autonomy_state(autonomy)
-        self.can.write(Command(0.0, 0.0, 1.0, Gear.P))      # t = 0: parkpilot announces itself
-        if realtime:
-            self._thread = _RealtimeEcus(self.ecus, self.car_bus, self._lock, t0)
-            self._thread.start()
-
-    @property
-    def t(self) -> float:
-        return self.can.t if self.realtime else self.sim.world.t
-
-    @property
-    def world(self):
-        return self.sim.world
-
-    def read(self) -> SensorBundle:
-        if self.realtime:
-            bundle = self.can.read()                  # waits for the tick; the ECU thread runs the car
-            with self._lock:
-                bundle.cameras.update(self.ecus.cameras)
-            return bundle
-        self.ecus.step()
-        bundle = self.can.read()
-        bundle.cameras.update(self.ecus.cameras)
-        return bundle
-
-    def write(self, command: Command) -> None:
-        self.can.write(command)
-        self.ecus.set_person(command)
-
-    def set_autonomy_state(self, state) -> None:
-        self.can.set_autonomy_state(state)
-
-    @property
-    def faults(self) -> tuple[str, ...]:
-        return self.can.faults
-
-    @property
-    def fault_events(self):
-        return self.can.fault_events
-
-    @property
-    def driver_inputs(self):
-        return self.can.driver_inputs
-
-    @property
-    def raw_frames(self):
-        return self.can.raw_frames
-
-    def inject(self, *args, **kwargs):
-        return self.ecus.inject(*args, **kwargs)
-
-    @property
-    def new_collisions(self) -> list:
-        return self.ecus.new_collisions
-
-    def truth(self):
-        with self._lock:
-            return self.sim.world.truth()
-
-    def close(self) -> None:
-        if self._thread is not None:
-            self._thread.stop()
-        self.can.close()
-        self.car_bus.shutdown()
-        self.bus.shutdown()

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from parkpilot.errors import ConfigError
-from parkpilot.types import (CameraCalibration, Command, Gear, GearSample, GnssSample, ImuSample,
+from parkpilot.types import (CameraCalibration, CanFrame, Command, Gear, GearSample, GnssSample, ImuSample,
                              PedalSample, SensorBundle, SteeringSample, UltrasonicSample, VehicleParams,
                              WheelSpeedSample)
 from parkpilot.vehicle.codec import (ACTUATING_STATES, AUTONOMY_STATES, GEARS, NO_ECHO_RAW, CarCodec,
@@ -266,7 +266,10 @@ class CanVehicle:
         self.state = "manual"
         self._counters = {n: 0 for n in self.codec.profile.tx}
         self._next_tick = time.monotonic() + config.control_period
-        self.raw_frames: list = []            # frames received during the last read() (and sent by write())
+        # The frames of the tick in progress: received by its read(), sent by its write(); the first
+        # tick keeps what was sent before it (an announcing heartbeat), so a recording holds them all.
+        self.raw_frames: list = []
+        self._read_once = False
         self.tx_errors = 0
         self.frames_rx = 0
         self._logger = None
@@ -292,8 +295,11 @@ class CanVehicle:
             if delay > 0:
                 time.sleep(delay)
             self._next_tick = max(self._next_tick + self.config.control_period, time.monotonic())
-        self.raw_frames = []
+        if self._read_once:
+            self.raw_frames = []
+        self._read_once = True
         dec, log, frames = self.decoder, self._logger, self.raw_frames
+        sent_before = len(frames)
         while True:
             msg = self.bus.recv(timeout=0.0)
             if msg is None:
@@ -312,7 +318,7 @@ class CanVehicle:
                 dec.monitor.raise_fault(msg.timestamp - dec.time_origin, f"tx_conflict:{name}",
                                         "another node sends parkpilot's command ID")
             dec.feed_message(msg)
-        self.frames_rx += len(frames)
+        self.frames_rx += len(frames) - sent_before
         self._bus_state()
         bundle = dec.flush(self.clock())
         if self.camera_source is not None:
@@ -320,6 +326,12 @@ class CanVehicle:
         if self.nmea is not None:
             bundle.gnss.extend(self.nmea.poll())
         return bundle
+
+    def tick_frames(self) -> list[CanFrame]:
+        """This tick's raw frames on the drive's clock, for the recorder (the loop hands them over)."""
+        origin = self.decoder.time_origin
+        return [CanFrame(round(m.timestamp - origin, 6), m.arbitration_id, bytes(m.data), m.dlc, m.is_rx,
+                         m.is_extended_id, m.is_error_frame, m.is_remote_frame) for m in self.raw_frames]
 
     def _bus_state(self) -> None:
         import can

@@ -134,6 +134,13 @@ class MessageSpec:
 class CarCodec:
     """Encode and decode the car's frames (one per profile; cheap to share)."""
 
+    # The value tables, on the object too: the ECU simulator gets the codec injected and imports
+    # nothing from this package (sim may not use vehicle).
+    autonomy_states = AUTONOMY_STATES
+    actuating_states = ACTUATING_STATES
+    gears = GEARS
+    no_echo_raw = NO_ECHO_RAW
+
     def __init__(self, profile: CarProfile | str | Path | None = None):
         import cantools
         self.profile = profile if isinstance(profile, CarProfile) else load_profile(profile)
