@@ -32,7 +32,7 @@ def run(scene: str, episodes: int, rng: str, seed: int, workers: int, cameras: b
     results, wall = collect(cfg)
     s = summarize(results, wall, workers)
     keys = ("episodes", "tsr", "accept_rate", "collisions", "planning_failures", "timeouts", "outcomes",
-            "mean_time_s", "mean_position_error_m", "mean_heading_error_deg", "max_position_error_m",
+            "mean_time_s", "mean_still_s", "mean_position_error_m", "mean_heading_error_deg", "max_position_error_m",
             "max_heading_error_deg", "frames", "bytes", "wall_s", "episodes_per_min", "realtime_factor",
             "mean_plan_s", "by_range", "not_accepted")
     return {k: s[k] for k in keys}
@@ -66,6 +66,13 @@ def main() -> None:
         "default_collisions": d["collisions"], "default_planning_failures": d["planning_failures"],
         "compact_episodes": c["episodes"], "compact_tsr": c["tsr"], "compact_accept_rate": c["accept_rate"],
         "compact_collisions": c["collisions"], "compact_planning_failures": c["planning_failures"],
+        # Issue 11: the default scene's mean episode time per range (targets <= 25 s short, <= 80 s long)
+        # and the time standing still in it.
+        "default_short_mean_time_s": d["by_range"].get("short", {}).get("mean_time_s"),
+        "default_long_mean_time_s": d["by_range"].get("long", {}).get("mean_time_s"),
+        "default_short_mean_still_s": d["by_range"].get("short", {}).get("mean_still_s"),
+        "default_long_mean_still_s": d["by_range"].get("long", {}).get("mean_still_s"),
+        "compact_mean_still_s": c["mean_still_s"],
         "realtime_factor": rtf, "cameras": cameras, "workers": args.workers, "seed": args.seed,
         "targets": {
             "default_tsr>=0.99": d["tsr"] >= 0.99, "default_accept>=0.90": d["accept_rate"] >= 0.90,

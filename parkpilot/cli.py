@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
 
@@ -33,6 +34,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         rc = args.func(args)
+        sys.stdout.flush()            # inside the try: a reader that went away shows here at the latest
+    except BrokenPipeError:
+        return _reader_gone()
     except ParkpilotError as exc:
         print(f"parkpilot: error: {exc}", file=sys.stderr)
         return 2
@@ -40,3 +44,15 @@ def main(argv: list[str] | None = None) -> int:
         print("parkpilot: interrupted", file=sys.stderr)
         return 130
     return int(rc or 0)
+
+
+def _reader_gone() -> int:
+    """stdout's reader closed the pipe (`parkpilot ... --json | head`): end quietly, as a command killed by
+    SIGPIPE does (status 141), with no traceback, neither now nor from the interpreter's last flush."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):     # no real stdout (a test's capture): nothing left to flush
+        pass
+    return 141

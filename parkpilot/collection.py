@@ -93,6 +93,7 @@ class EpisodeResult:
     sim_s: float
     wall_s: float
     ticks: int = 0
+    still_s: float = 0.0                 # time the car stood still (|v| < 0.05 m/s, ground truth), s
     frames: int = 0
     bytes: int = 0
     file: str | None = None
@@ -262,6 +263,7 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
     kinds: dict[str, int] = {}
     sup_events: list[str] = []
     engaged_s, driver_errors, moved_m, still_since, last_xy = 0.0, 0, 0.0, None, None
+    still_s = 0.0
     period = float(getattr(vehicle.config, "control_period", 0.02))
     result_outcome, judgement, collision, detail = None, None, None, ""
     try:
@@ -299,6 +301,8 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
                     moved_m += math.hypot(truth.x - last_xy[0], truth.y - last_xy[1])
                 last_xy = (truth.x, truth.y)
             stopped = abs(truth.v) < 0.05
+            if stopped:
+                still_s += period
             if tick.collisions:
                 c = tick.collisions[0]
                 collision = f"{c.kind}: {c.name}"
@@ -366,7 +370,7 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
     return EpisodeResult(
         index=index, seed=seed, range=cls, outcome=outcome, success=success, accepted=accepted,
         position_error_m=float(pos), heading_error_deg=float(yaw), sim_s=float(truth.t),
-        wall_s=time.perf_counter() - t_wall, ticks=ticks, frames=frames, bytes=size, file=file,
+        wall_s=time.perf_counter() - t_wall, ticks=ticks, still_s=round(still_s, 2), frames=frames, bytes=size, file=file,
         kept=file is not None, target=f"{episode.target.row}{episode.target.index}", detail=detail,
         collision=collision, replans=expert.replans if expert is not None else 0,
         plan_s=float(plan.info.get("plan_s", 0.0)) if plan is not None else 0.0,
@@ -697,6 +701,8 @@ def summarize(results: list[EpisodeResult], wall_s: float, workers: int = 1) -> 
         "outcomes": outcomes,
         "kept": sum(r.kept for r in results),
         "mean_time_s": round(sim / n, 2) if n else 0.0,
+        # Standing still (waiting for the first estimate, at cusps, shifting, pre-steering), per episode.
+        "mean_still_s": round(sum(r.still_s for r in results) / n, 2) if n else 0.0,
         "mean_position_error_m": round(float(np.mean([r.position_error_m for r in succ])), 4) if succ else None,
         "mean_heading_error_deg": round(float(np.mean([r.heading_error_deg for r in succ])), 3) if succ else None,
         "max_position_error_m": round(max(r.position_error_m for r in succ), 4) if succ else None,
@@ -718,7 +724,8 @@ def summarize(results: list[EpisodeResult], wall_s: float, workers: int = 1) -> 
             by_range[cls] = {"episodes": len(rs), "tsr": round(sum(r.success for r in rs) / len(rs), 4),
                              "accept_rate": round(sum(r.accepted for r in rs) / len(rs), 4),
                              "collisions": sum(r.outcome == Outcome.COLLISION.value for r in rs),
-                             "mean_time_s": round(sum(r.sim_s for r in rs) / len(rs), 2)}
+                             "mean_time_s": round(sum(r.sim_s for r in rs) / len(rs), 2),
+                             "mean_still_s": round(sum(r.still_s for r in rs) / len(rs), 2)}
     summary["by_range"] = by_range
     failures = [{"seed": r.seed, "range": r.range, "outcome": r.outcome, "target": r.target,
                  "position_error_m": round(r.position_error_m, 3), "heading_error_deg": round(r.heading_error_deg, 2),

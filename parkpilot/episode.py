@@ -138,6 +138,12 @@ def route_distance(scene: Scene, loc: Location, target: Slot) -> tuple[float, fl
     length = g.g.edges[loc.u, loc.v]["length"]
     via_u = loc.s + field_.get(loc.u, math.inf)
     via_v = (length - loc.s) + field_.get(loc.v, math.inf)
+    # At a dead end the way on is back along this edge: a start there (s = length at a dead-end v)
+    # ties, and must face away from the dead end, along the route that exists (a car can't U-turn).
+    if g.g.degree(loc.v) == 1:
+        via_v = math.inf
+    if g.g.degree(loc.u) == 1:
+        via_u = math.inf
     if via_v <= via_u:
         return via_v + tail, loc.yaw
     return via_u + tail, wrap_angle(loc.yaw + math.pi)

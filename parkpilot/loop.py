@@ -204,6 +204,8 @@ class DriveLoop:
                           keys=list(keys))
             if events:
                 kwargs["events"] = events
+            if plan is not None and plan.points is not None:
+                kwargs["plan"] = plan            # for Foxglove's 3D view (/planning/trajectory)
             frames = getattr(self.vehicle, "tick_frames", None)    # a CAN car: this tick's raw frames
             if frames is not None:
                 kwargs["can_frames"] = frames()

@@ -112,6 +112,26 @@ class RoadGraph:
         _, u, v, line = best
         return self._location(u, v, line.project(p))
 
+    def locate_all(self, xy, tie_m: float, kinds: tuple[str, ...] = ("road", "aisle")) -> list[Location]:
+        """Graph points on every edge of `kinds` whose distance from xy is within `tie_m` of the nearest
+        edge's (which must be within its half-width, as for `locate`); nearest first. At a junction or
+        a corner several edges qualify."""
+        p = Point(xy)
+        found = []
+        for u, v, d in self.g.edges(data=True):
+            if d["kind"] not in kinds:
+                continue
+            line = LineString(self.edge_coords(u, v))
+            found.append((line.distance(p), u, v, line, d["width"]))
+        if not found:
+            return []
+        found.sort(key=lambda f: f[0])
+        if found[0][0] > 0.5 * found[0][4]:
+            nearest = self.locate(xy, kinds)
+            return [nearest] if nearest is not None else []
+        return [self._location(u, v, line.project(p)) for dist, u, v, line, w in found
+                if dist <= found[0][0] + tie_m and dist <= 0.5 * w]
+
     def _location(self, u: int, v: int, s: float) -> Location:
         coords = self.edge_coords(u, v)
         line = LineString(coords)

@@ -35,8 +35,8 @@ def test_posted_keys_drive_the_car_and_quit_saves(tmp_path):
     assert rd.outcome["ended_by"] == "quit" and rd.outcome["distance_driven_m"] > 0.3
     keys = [m.value for m in rd.messages("/input/keys")]
     assert [(k.key, k.down) for k in keys] == [("w", True), ("a", True), ("a", False), ("w", False)]
-    assert rd.topics()["/tick"] == 2 * 61
-    assert r["ticks"] == 2 * 61
+    assert rd.topics()["/tick"] == 2 * 60                      # the quit prompt (frame 60) holds the car
+    assert r["ticks"] == 2 * 60
 
 
 def test_single_quit_press_asks_and_other_keys_cancel(tmp_path):

@@ -77,7 +77,9 @@ def drive(default_scene):
 
 FAULTS = [
     ("checksum", "ESC_IMU", {"count": 1}, "checksum:ESC_IMU"),
-    ("counter_repeat", "WHEEL_SPEEDS", {"count": 1}, "counter_repeat:WHEEL_SPEEDS"),
+    # a repeated counter on a message whose payload changes every frame (the IMU's noise): on one that may
+    # repeat its values (wheel speeds at a steady speed) the repeat is byte-identical, which reads as frozen
+    ("counter_repeat", "ESC_IMU", {"count": 1}, "counter_repeat:ESC_IMU"),
     ("counter_skip", "STEERING_SENSOR", {"count": 1}, "counter_skip:STEERING_SENSOR"),
     ("drop", "POWERTRAIN", {}, "timeout:POWERTRAIN"),
     ("frozen", "EPS_STATUS", {}, "frozen:EPS_STATUS"),

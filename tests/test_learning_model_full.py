@@ -230,3 +230,21 @@ def test_output_depends_on_the_past_only_through_the_window(tokenizer):
         mem = model.reset_memory(mem, torch.tensor([True, True]))
         out, _ = model(frames["x"], mem)
     assert torch.allclose(out["trajectory"], run("x"), atol=1e-5)
+
+
+def test_past_dropout_hides_the_past_in_training_only(tokenizer):
+    b, other = batch(seed=0), batch(seed=0)
+    other["past"] = other["past"] + 1.0
+    model = ParkingTransformer(tiny(past_dropout=1.0), tokenizer)
+
+    def plan(x):
+        out, _ = model(x, model.new_memory(2))
+        return out["trajectory"]
+
+    with torch.no_grad():
+        model.train()                                  # every sample's past hidden: the past cannot matter
+        assert torch.allclose(plan(b), plan(other))
+        model.eval()                                   # inference always sees it
+        assert not torch.allclose(plan(b), plan(other))
+    with pytest.raises(ConfigError, match="past_dropout"):
+        tiny(past_dropout=1.5)

@@ -1,6 +1,7 @@
 """Every message of recordings that `collect` (on the simulator, and over sim-can with its raw CAN frames)
 and `drive` write validates against its own channel's declared JSON schema (a JSON-Schema validator,
-message by message), nulls included: ultrasonic "no echo" and the keyboard drive's pose before the
+message by message; Foxglove's scene channels of schema 1.3 too: /tf, /scene/lot, /calibration/NAME,
+/planning/trajectory), nulls included: ultrasonic "no echo" and the keyboard drive's pose before the
 estimator's first fix."""
 from __future__ import annotations
 
@@ -49,6 +50,8 @@ def test_collect_recording_validates_against_its_schemas(tmp_path):
     (path,) = out.glob("*.mcap")
     topics = EpisodeReader(path).topics()
     assert any(t.startswith("/camera/") for t in topics) and "/sensors/ultrasonic" in topics
+    # schema 1.3: Foxglove's scene channels, in Foxglove's schemas, validate like the rest
+    assert {"/tf", "/scene/lot", "/calibration/front", "/planning/trajectory"} <= set(topics)
     nulls = validate_every_message(path)
     assert nulls["/sensors/ultrasonic"] > 0            # "no echo" values are there, and validate
 

@@ -45,7 +45,9 @@ def rewrite(src, dst, *, meta=None, tick_fn=None):
 def real_car(recording, tmp_path_factory):
     """The same drive as a real car would record it: no ground truth, no scene, no seed."""
     def meta(m):
-        return dataclasses.replace(m, scene_text="", scene_sha256="", seed=None, extra={})
+        # a real car's drive records its keyboard settings as any drive does
+        keep = {k: v for k, v in m.extra.items() if k == "keyboard_config"}
+        return dataclasses.replace(m, scene_text="", scene_sha256="", seed=None, extra=keep)
 
     def strip(i, kw):
         kw["truth"] = None

@@ -58,6 +58,16 @@ class DriveOptions:
     #                                      threaded planner, measured latency, a description every second
     supervisor: object | None = None     # SupervisorConfig; None: the defaults (emergency brake in every
     #                                      mode, manual included: a person cannot drive into a car)
+    # The keyboard (used when no keyboard_config is given to the session): latch steering (keys step the
+    # wheel, it stays where it was left, so the guide lines hold still too; "centre" self-centres), a
+    # lower throttle cap and a speed limiter in the lot; Shift: fine steps, half throttle, a creep limit.
+    steering: str = "latch"              # KeyboardConfig.steer_mode
+    throttle_max: float = 0.35
+    speed_limit_kmh: float | None = 8.0
+    fine_speed_limit_kmh: float | None = 3.0
+    # Time-out: it starts at the car's first movement and lasts judge.timeout_s plus this much per metre
+    # of the episode's route (a long-range start gets the time it needs).
+    timeout_per_m: float = 1.0
 
 
 def _pdc_groups(vehicle) -> list[str] | None:
@@ -110,7 +120,11 @@ class DriveSession:
         self.params = params or VehicleParams()
         self.scene: Scene = load_scene(options.scene)
         self.base_seed = options.seed if options.seed is not None else secrets.randbelow(2**31)
-        self.driver = KeyboardDriver(self.params, keyboard_config or KeyboardConfig())
+        if keyboard_config is None:
+            keyboard_config = KeyboardConfig(steer_mode=options.steering, throttle_max=options.throttle_max,
+                                             speed_limit_kmh=options.speed_limit_kmh,
+                                             fine_speed_limit_kmh=options.fine_speed_limit_kmh)
+        self.driver = KeyboardDriver(self.params, keyboard_config)
         self.policy = None                   # PolicyDriver when a model is loaded (built per episode)
         self._planner = None
         if options.model:
@@ -172,6 +186,11 @@ class DriveSession:
         self.trail: list[tuple[float, float]] = [(self.episode.start.x, self.episode.start.y)]
         self.distance_m = 0.0
         self.ticks = 0
+        self.moved_at: float | None = None   # episode time of the first movement (the time-out starts)
+        self.timeout_budget_s = self.options.judge.timeout_s + \
+            self.options.timeout_per_m * float(getattr(self.episode, "route_distance_m", 0.0) or 0.0)
+        self._route = None                   # (world points, length) cache for the route aid
+        self._route_at: tuple[float, float] | None = None
         self.judgement: Judgement = self._judge()
         self.ultrasonic: tuple[float, ...] = ()   # latest park-distance ranges, m (inf: no echo)
         self._pdc_groups = _pdc_groups(self.vehicle)
@@ -326,6 +345,10 @@ class DriveSession:
         if step > 0.05:
             self.distance_m += step
             self.trail.append((pose.x, pose.y))
+        if self.moved_at is None:
+            v = truth.v if truth is not None else tick.ego.v
+            if step > 0.02 or (math.isfinite(v) and abs(v) > 0.05):
+                self.moved_at = float(self.t)
         if tick.bundle.ultrasonic:
             self.ultrasonic = tuple(tick.bundle.ultrasonic[-1].ranges)
         if tick.bundle.cameras:
@@ -337,9 +360,9 @@ class DriveSession:
         if self.judgement.outcome is Outcome.COLLISION:
             self._end("collision", f"COLLISION with {self.collision.name} - "
                                    "Enter/N saves, R discards")
-        elif (self.judgement.outcome is Outcome.TIMEOUT or self.t >= self.options.judge.timeout_s) \
+        elif (self.judgement.outcome is Outcome.TIMEOUT or self.time_left() <= 0.0) \
                 and self.options.end_on_timeout:
-            self._end("timeout", f"TIME-OUT after {self.options.judge.timeout_s:.0f} s - "
+            self._end("timeout", f"TIME-OUT after {self.timeout_budget_s:.0f} s of driving - "
                                  "Enter/N saves, R discards")
         return tick
 
@@ -364,13 +387,71 @@ class DriveSession:
             return abs(self.vehicle.truth().v) < 0.05
         return self.last is None or abs(self.last.ego.v) < 0.05
 
+    def time_left(self) -> float:
+        """Seconds until the time-out: the whole budget until the car first moves."""
+        if self.moved_at is None:
+            return self.timeout_budget_s
+        return self.timeout_budget_s - (self.t - self.moved_at)
+
+    def judge_config(self) -> JudgeConfig:
+        """The judge's settings for this episode: its time-out counts from the first movement."""
+        start = self.moved_at if self.moved_at is not None else math.inf
+        return dataclasses.replace(self.options.judge, timeout_s=start + self.timeout_budget_s)
+
+    # --- driving aids (what the car itself knows: steering, gear, ultrasonics, map and goal) -------
+    def wheel_angle(self) -> float:
+        """Road-wheel angle for the guide lines: the measured one, else the driver's wheel."""
+        ego = self.last.ego if self.last is not None else None
+        if ego is not None and math.isfinite(ego.steering_wheel_angle):
+            return ego.steering_wheel_angle / self.params.steering_ratio
+        return self.driver.steering / self.params.steering_ratio
+
+    def guides(self, length: float = 4.0):
+        """Predicted path (ego frame) for the wheel angle and the selected gear (R: behind the car)."""
+        from parkpilot.app.aids import predict_guides
+        from parkpilot.types import Gear
+        direction = -1 if self.driver.gear is Gear.R else 1
+        key = (round(self.wheel_angle(), 5), direction, length)
+        cached = getattr(self, "_guides", None)
+        if cached is None or cached[0] != key:            # several readers per frame; the wheel rarely moves
+            self._guides = (key, predict_guides(self.params, self.wheel_angle(), direction, length))
+        return self._guides[1]
+
+    def ultrasonic_mounts(self):
+        try:
+            return tuple(self.vehicle.sensors.config.ultrasonic.mounts)
+        except AttributeError:
+            from parkpilot.types import default_ultrasonic_mounts
+            return default_ultrasonic_mounts(self.params)
+
+    def bands(self, max_range: float = 2.5):
+        """Distance bands (ego frame) from the latest ultrasonic ranges."""
+        from parkpilot.app.aids import distance_bands
+        mounts = self.ultrasonic_mounts()
+        if not self.ultrasonic or len(mounts) != len(self.ultrasonic):
+            return []
+        return distance_bands(mounts, self.ultrasonic, max_range)
+
+    def route(self):
+        """(world points, length m) of the route still to drive to the target slot, or None. The graph
+        search runs again only after the car has moved a few metres."""
+        from parkpilot.app.aids import route_remaining, route_to_target
+        pose = self.pose()
+        here = (pose.x, pose.y)
+        if self._route_at is None or math.hypot(here[0] - self._route_at[0], here[1] - self._route_at[1]) > 3.0:
+            self._route = route_to_target(self.scene, here, self.episode.target)
+            self._route_at = here
+        if self._route is None:
+            return None
+        return route_remaining(self._route[0], here)
+
     def _judge(self, ended: bool = False) -> Judgement:
         coll = None
         if self.collision is not None:
             coll = f"{self.collision.kind}: {self.collision.name} at t={self.collision.t:.2f} s"
         return judge(self.scene, self.episode.target, self.pose(), self.params, t=self.t,
                      stopped=self.stopped() and self.ticks > 0, collision=coll, ended=ended,
-                     config=self.options.judge)
+                     config=self.judge_config())
 
     def park_distances(self) -> dict[str, float]:
         """Nearest ultrasonic echo per group (front / rear / side), m; inf where nothing is in range."""
@@ -405,7 +486,8 @@ class DriveSession:
                   "seed": self.seed, "target_slot": self.episode.target.id,
                   "collision": None if self.collision is None else dataclasses.asdict(self.collision),
                   "accept_bound": {"position_m": self.options.judge.accept_position_m,
-                                   "heading_deg": self.options.judge.accept_heading_deg}})
+                                   "heading_deg": self.options.judge.accept_heading_deg},
+                  "timeout": {"budget_s": round(self.timeout_budget_s, 3), "from_s": self.moved_at}})
         return j, d
 
     def save(self, ended_by: str = "user") -> SaveResult:

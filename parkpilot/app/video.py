@@ -1,6 +1,9 @@
-"""`replay --video`: a recording as an MP4 — the top-down follow view with the camera thumbnails, headless
-(OpenCV only). Simulator recordings draw the recorded scene and episode (parked cars, target slot) and the
-ground-truth car; real-car recordings draw the estimated path on a plain grid (no map needed)."""
+"""`replay --video`: a recording as an H.264 MP4 that plays in a browser — the top-down follow view with the
+camera thumbnails, headless (OpenCV draws, PyAV encodes: parkpilot/viz/mp4.py). Simulator recordings draw the
+recorded scene and episode (parked cars, target slot) and the ground-truth car; real-car recordings draw the
+estimated path on a plain grid (no map needed). On the frames: time, speed, gear, the supervisor's mode (a
+banner for a few seconds after each change, with its reasons), a collision (marker at the contact point and
+a banner from its time on) and, over the last seconds, the recorded outcome."""
 from __future__ import annotations
 
 import math
@@ -14,9 +17,15 @@ from parkpilot.app.view import FollowView, ViewState, compose_frame
 from parkpilot.errors import ConfigError, RecordingError
 from parkpilot.geometry import Pose2
 from parkpilot.recording import codec
+from parkpilot.recording.inspection import outcome_line, slot_label
 from parkpilot.recording.reader import EpisodeReader
 from parkpilot.types import Gear, VehicleParams
+from parkpilot.viz.mp4 import Mp4Writer, read_back
 from parkpilot.viz.topdown import TopDownConfig, TopDownRenderer
+
+BANNER_S = 3.0            # how long a mode change stays on screen
+OUTCOME_S = 2.0           # the outcome shows over the video's last seconds
+_GREEN, _RED, _AMBER, _BLUE = (60, 200, 60), (40, 40, 230), (0, 170, 255), (200, 120, 40)
 
 
 @dataclass
@@ -44,7 +53,8 @@ class _GridRenderer:
 
 def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: tuple[int, int] = (640, 480),
                 px_per_m: float = 16.0, max_ticks: int | None = None, estimator=None) -> dict:
-    """Render `path` to `out` (mp4v). One video frame per 1/fps of recorded time. Returns a summary."""
+    """Render `path` to `out` (H.264 MP4). One video frame per 1/fps of recorded time. Returns a summary:
+    frames, size, and `bytes`, the size of the file as written (read from disk after closing it)."""
     from parkpilot.recording.replay import iter_replay, sim_setup
 
     reader = EpisodeReader(path)
@@ -92,9 +102,12 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
         raise ConfigError("already exists; nothing is overwritten", source=str(out))
     out.parent.mkdir(parents=True, exist_ok=True)
     frame_w = size[0] + thumb[0] + 8
-    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, (frame_w, size[1]))
-    if not writer.isOpened():
-        raise ConfigError("cannot open a video writer for this file", source=str(out))
+    writer = Mp4Writer(out, fps, (frame_w, size[1]))
+    outcome = reader.outcome or {}
+    collision = _collision(outcome.get("collision"))
+    end_t = ticks[-1][0] if ticks else 0.0
+    mode = None
+    banner: tuple[float, str, tuple] | None = None        # (until t, text, colour)
     latest: dict[str, np.ndarray] = {}
     trail: list[tuple[float, float]] = []
     next_t = None
@@ -104,6 +117,14 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
         for i, tick in enumerate(reader.iter_ticks(decode_images=True)):
             if i >= len(poses):
                 break
+            for e in tick.events:
+                if e.get("from") != e.get("to") or e.get("kind") in ("engage_refused", "fault"):
+                    why = ", ".join(e.get("reasons", ())[:3])
+                    banner = (tick.t + BANNER_S, f"{e['kind']}: {e['from']} -> {e['to']}" + (f" ({why})" if why
+                                                                                           else ""),
+                              _RED if e["kind"] in ("emergency_stop", "fault") else _AMBER)
+            if tick.mode is not None:
+                mode = tick.mode
             if tick.bundle is not None:
                 for name, f in tick.bundle.cameras.items():
                     latest[name] = f.image
@@ -127,32 +148,76 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
                            brake=final.brake if final is not None else 0.0, reverse=gear is Gear.R,
                            trail=np.asarray(trail), target=target)
             img = view.render(st)
+            if collision is not None and tick.t + 1e-9 >= collision["t"]:
+                _mark(view, img, pose, collision)
             v = truth.v if truth is not None else (tick.ego.v if tick.ego is not None else 0.0)
-            lines = [f"t {tick.t:6.2f} s   {v * 3.6:5.1f} km/h   gear {Gear(gear).value}",
+            lines = [f"t {tick.t:6.2f} s   {v * 3.6:5.1f} km/h   gear {Gear(gear).value}   mode {mode or '?'}",
                      f"{meta.scene_name or 'no scene'}  seed {meta.seed}  driver {meta.driver or '?'}"]
             if final is not None:
                 lines.append(f"steer {math.degrees(final.steering_wheel_angle):+5.0f} deg  "
                              f"thr {final.throttle:.2f}  brk {final.brake:.2f}")
-            writer.write(compose_frame(img, latest, cams_order, thumb, lines))
+            frame = compose_frame(img, latest, cams_order, thumb, lines)
+            if banner is not None and tick.t <= banner[0]:
+                _banner(frame, banner[1], banner[2], row=0)
+            if collision is not None and tick.t + 1e-9 >= collision["t"]:
+                _banner(frame, f"COLLISION with {collision['name']} at {collision['t']:.2f} s", _RED, row=1)
+            if reader.outcome is not None and tick.t >= end_t - OUTCOME_S:
+                _banner(frame, outcome_line(outcome, slot_label(meta)), _GREEN if outcome.get("success") else _RED, row=2,
+                        big=True)
+            writer.write(frame)
             frames += 1
-    except BaseException:
-        writer.release()
-        out.unlink(missing_ok=True)
+        writer.close()
+    except BaseException as exc:
+        writer.abort()
+        if isinstance(exc, OSError):
+            raise ConfigError(f"cannot write the video: {exc}", source=str(out)) from None
         raise
-    writer.release()
     _check_written(out, frames)
-    return {"video": str(out), "frames": frames, "fps": fps, "size": [frame_w, size[1]],
-            "ground_truth": has_truth, "bytes": out.stat().st_size if out.exists() else 0}
+    return {"video": str(out), "frames": frames, "fps": fps, "size": list(writer.size), "codec": "h264",
+            "ground_truth": has_truth, "outcome": outcome.get("outcome"), "bytes": out.stat().st_size}
+
+
+def _collision(c) -> dict | None:
+    if not isinstance(c, dict):
+        return None
+    try:
+        return {"t": float(c["t"]), "name": str(c.get("name") or c.get("kind") or "?"),
+                "x": float(c["x"]), "y": float(c["y"])}
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def _mark(view: FollowView, img: np.ndarray, ego: Pose2, c: dict) -> None:
+    """A red ring at the contact point (north-up view centred on the car)."""
+    s = view.px_per_m
+    h, w = img.shape[:2]
+    u = int(round(w * view.anchor[0] + (c["x"] - ego.x) * s))
+    v = int(round(h * view.anchor[1] - (c["y"] - ego.y) * s))
+    if 0 <= u < w and 0 <= v < h:
+        cv2.circle(img, (u, v), max(8, int(0.8 * s)), _RED, 3, cv2.LINE_AA)
+        cv2.drawMarker(img, (u, v), _RED, cv2.MARKER_TILTED_CROSS, max(10, int(0.8 * s)), 2, cv2.LINE_AA)
+
+
+def _banner(frame: np.ndarray, text: str, colour: tuple, *, row: int, big: bool = False) -> None:
+    """A filled strip across the bottom of the frame (row 0 lowest) with `text` on it."""
+    scale = 0.75 if big else 0.55
+    h, w = frame.shape[:2]
+    bh = 34 if big else 26
+    y1 = h - 6 - row * 32
+    y0 = y1 - bh
+    while scale > 0.3 and cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 2)[0][0] > w - 20:
+        scale -= 0.05
+    cv2.rectangle(frame, (4, y0), (w - 4, y1), colour, -1)
+    cv2.putText(frame, text, (12, y1 - 9), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 2, cv2.LINE_AA)
 
 
 def _check_written(out: Path, frames: int) -> None:
-    """OpenCV's writer reports no write errors (a full disk leaves a broken file behind): read the file
-    back and count its frames; a file that does not hold them all is removed and reported."""
-    cap = cv2.VideoCapture(str(out))
+    """Read the file back and count its frames (a full disk can leave a broken file behind); a file that
+    does not hold them all is removed and reported."""
     try:
-        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else -1
-    finally:
-        cap.release()
+        n = read_back(out)["frames"]
+    except ConfigError:
+        n = -1
     if frames and n != frames:
         out.unlink(missing_ok=True)
         raise ConfigError(f"the video could not be written completely (reads back {max(n, 0)} of {frames} "

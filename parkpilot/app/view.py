@@ -24,6 +24,7 @@ TARGET_OK = (80, 220, 80)
 TARGET_ACCEPT = (60, 255, 140)
 TARGET_IDLE = (0, 200, 255)
 COLLISION = (40, 40, 255)
+ROUTE = (255, 150, 40)                       # the route to the target (BGR light blue)
 
 
 class EpisodeLayer:
@@ -68,6 +69,9 @@ class ViewState:
     collision_xy: tuple[float, float] | None = None
     plan: np.ndarray | None = None               # (N, 2) the policy's predicted trajectory, world frame
     plan_engaged: bool = False                   # drawn bright while the autonomy drives, dim otherwise
+    guides: object | None = None                 # aids.Guides in the ego frame (the predicted path)
+    bands: list | None = None                    # aids.distance_bands(): (range, (n, 2) ego arc, colour)
+    route: np.ndarray | None = None              # (N, 2) route still to drive, world frame
 
 
 class FollowView:
@@ -133,7 +137,17 @@ class FollowView:
                           max(2, int(0.18 * f.s)), cv2.LINE_AA, shift=2)
         if state.trail is not None and len(state.trail) > 1:
             cv2.polylines(img, [self._to_px(state.trail, ox, oy)], False, TRAIL, lw, cv2.LINE_AA, shift=2)
+        if state.route is not None and len(state.route) > 1:
+            cv2.polylines(img, [self._to_px(state.route, ox, oy)], False, ROUTE, max(2, int(0.25 * f.s)),
+                          cv2.LINE_AA, shift=2)
+        if state.guides is not None:
+            self._draw_guides(img, state.guides.to_world(ego), ox, oy, lw)
         self._draw_car(img, state, ox, oy)
+        if state.bands:
+            bw = max(3, int(round(0.18 * f.s)))
+            for _r, arc, colour in state.bands:
+                cv2.polylines(img, [self._to_px(ego.transform_points(arc), ox, oy)], False, colour, bw,
+                              cv2.LINE_AA, shift=2)
         if state.plan is not None and len(state.plan) > 1:
             colour = PLAN if state.plan_engaged else PLAN_DIM
             px = self._to_px(np.asarray(state.plan, dtype=float), ox, oy)
@@ -151,6 +165,30 @@ class FollowView:
         M[1, 2] += self.anchor[1] * h - (ey - oy)
         return cv2.warpAffine(img, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                               borderValue=GROUND)
+
+    def _draw_guides(self, img: np.ndarray, g, ox: float, oy: float, lw: int) -> None:
+        """The predicted path: the swept footprint (translucent), both body edges, both wheel tracks per
+        axle and distance bars at 1 / 2 / 3 m from the leading bumper."""
+        from parkpilot.app.aids import BAND_GREEN, BAND_RED, BAND_YELLOW, EDGE, SWEPT, TRACK_FRONT, TRACK_REAR
+        if g.swept is not None and len(g.swept) > 2:
+            pts = self._to_px(g.swept, ox, oy)
+            x, y, w, h = cv2.boundingRect(pts >> 2)
+            x0, y0 = max(x - 2, 0), max(y - 2, 0)
+            x1, y1 = min(x + w + 2, img.shape[1]), min(y + h + 2, img.shape[0])
+            if x1 > x0 and y1 > y0:
+                roi = img[y0:y1, x0:x1]
+                layer = roi.copy()
+                cv2.fillPoly(layer, [pts - np.array([x0 * 4, y0 * 4], np.int32)], SWEPT, cv2.LINE_AA, shift=2)
+                cv2.addWeighted(layer, 0.28, roi, 0.72, 0.0, dst=roi)
+        for line in g.edges:
+            cv2.polylines(img, [self._to_px(line, ox, oy)], False, EDGE, lw + 1, cv2.LINE_AA, shift=2)
+        for line in g.rear_tracks:
+            cv2.polylines(img, [self._to_px(line, ox, oy)], False, TRACK_REAR, lw, cv2.LINE_AA, shift=2)
+        for line in g.front_tracks:
+            cv2.polylines(img, [self._to_px(line, ox, oy)], False, TRACK_FRONT, lw, cv2.LINE_AA, shift=2)
+        for d, bar in g.marks:
+            colour = BAND_RED if d <= 1.0 else (BAND_YELLOW if d <= 2.0 else BAND_GREEN)
+            cv2.polylines(img, [self._to_px(bar, ox, oy)], False, colour, lw + 1, cv2.LINE_AA, shift=2)
 
     def _draw_car(self, img: np.ndarray, st: ViewState, ox: float, oy: float) -> None:
         p = self.params

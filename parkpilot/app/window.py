@@ -31,13 +31,18 @@ QUIT_KEYS = ("escape", "q")
 HELP_KEYS = ("h", "f1")
 ZOOM_IN_KEYS = ("=", "+", "[+]")
 ZOOM_OUT_KEYS = ("-", "[-]")
+MINIMAP_KEYS = ("m",)
 CONFIRM_S = 3.0
+PANEL_MIN_W = 440                      # the HUD panel's drawing needs this much width ...
+PANEL_MIN_H = 372                      # ... and this much height below the cameras
+GUIDE_LENGTH_M = 4.0                   # predicted path drawn this far ahead (D) / behind (R)
 
 
 @dataclass(frozen=True)
 class AppConfig:
     size: tuple[int, int] = (1280, 720)
-    view_width: int = 800                # the follow view; the camera/HUD column takes the rest
+    view_width: int = 800                # the follow view; the camera/HUD column takes the rest (at least
+    #                                      PANEL_MIN_W px of it: a smaller window narrows the view)
     px_per_m: float = 16.0               # top-down background resolution (zoom 1.0 = this)
     heading_up: bool = True
     fps_cap: int = 60                    # frame limiter in real-time mode (0: none)
@@ -67,8 +72,13 @@ class DriveApp:
         self.clock = pygame.time.Clock()
         self.hud = Hud(config.size)
         w, h = config.size
-        self.view_rect = pygame.Rect(0, 0, config.view_width, h)
-        self.panel_rect = pygame.Rect(config.view_width, 0, w - config.view_width, h)
+        vw = min(config.view_width, max(w - PANEL_MIN_W, w // 2))
+        self.view_rect = pygame.Rect(0, 0, vw, h)
+        self.panel_rect = pygame.Rect(vw, 0, w - vw, h)
+        self.show_aids = True
+        self.show_minimap: bool | None = None   # None: automatic (long-range starts)
+        self._minimap = None                    # (BGR image, scale) of this episode's lot
+        self.minimap_rect = None
         self.heading_up = config.heading_up
         self.zoom = 1.0
         self.show_help = config.show_help_at_start
@@ -100,6 +110,7 @@ class DriveApp:
         self.view = FollowView(self.renderer, (self.view_rect.w, self.view_rect.h), heading_up=self.heading_up,
                                zoom=self.zoom)
         self._view_episode = s.index
+        self._minimap = None
         self._cam_seq = -1
         self._cam_surfs = {}
         self._acc = 0.0
@@ -172,9 +183,9 @@ class DriveApp:
             self.show_help = not self.show_help
         elif name == "p":
             if s.state == "driving":
+                # keys stay as they are: one held through the pause is still held after it (its release
+                # during the pause arrives as a key-up and is recorded, with the paused time)
                 self.paused = not self.paused
-                if self.paused:
-                    s.release_all_keys()
                 self.toast("info", "paused" if self.paused else "resumed")
         elif name == "v":
             self.heading_up = not self.heading_up
@@ -188,6 +199,9 @@ class DriveApp:
             self.view.set_zoom(self.zoom)
         elif name == "c":
             self.show_cams = not self.show_cams
+        elif name in MINIMAP_KEYS:
+            self.show_minimap = not self.minimap_visible()
+            self.toast("info", "minimap on" if self.show_minimap else "minimap off")
         elif name == "f12":
             from parkpilot.errors import ConfigError
             from parkpilot.paths import inside
@@ -236,8 +250,8 @@ class DriveApp:
         now = time.perf_counter()
         wall_dt = 0.0 if self._last_wall is None else now - self._last_wall
         self._last_wall = now
-        if self.paused or s.state != "driving":
-            self._acc = 0.0
+        if self.paused or self._confirm is not None or s.state != "driving":
+            self._acc = 0.0                      # a prompt holds the car still, as a pause does
             return
         if self.config.lockstep:
             n_due = self.config.ticks_per_frame
@@ -289,8 +303,8 @@ class DriveApp:
         tgt = s.episode.target
         confirm = None
         if self._confirm is not None:
-            confirm = ("Discard this episode?  Press R / Backspace again" if self._confirm[0] == "discard"
-                       else "Save and quit?  Press Esc / Q again")
+            confirm = ("Discard this episode?\nR / Backspace again discards" if self._confirm[0] == "discard"
+                       else "Save and quit?\nEsc / Q again quits")
         v = ego.v if ego is not None else 0.0
         if s.state == "ended" and hasattr(s.vehicle, "truth"):
             v = s.vehicle.truth().v           # the simulator stopped the car; no more estimates come
@@ -312,7 +326,12 @@ class DriveApp:
             target_hz=1.0 / self._period, fps=self.fps, target_label=f"{tgt.row}{tgt.index}",
             distance_m=dist, heading_err_deg=herr, outcome=j.outcome.value, accepted=j.accepted,
             outcome_detail=j.detail, ended=s.end_reason if s.state == "ended" else None,
-            paused=self.paused, prompt=confirm)
+            paused=self.paused, prompt=confirm,
+            time_left_s=s.time_left() if s.options.end_on_timeout and s.state == "driving" else None,
+            route_m=self._route()[1] if self._route() is not None else None,
+            steer_mode=s.driver.steer_mode, fine="fine" in s.driver.held,
+            speed_limit_kmh=s.driver.config.speed_limit_kmh,
+            nearest_m=min(s.park_distances().values(), default=None))
 
     def view_state(self) -> ViewState:
         s = self.session
@@ -325,9 +344,83 @@ class DriveApp:
         tstate = "accepted" if j.accepted else ("success" if j.outcome.value == "success" else "idle")
         coll = (s.collision.x, s.collision.y) if s.collision is not None else None
         gear = truth.gear if truth is not None else (last.ego.gear if last else Gear.P)
+        aids = self.show_aids and s.state == "driving"
+        route = self._route()
         return ViewState(ego=s.pose(), wheel_angle=wheel, brake=final.brake if final else 1.0,
                          reverse=gear is Gear.R, trail=trail, target=s.episode.target, target_state=tstate,
-                         collision_xy=coll, plan=s.predicted_world(), plan_engaged=s.loop.mode == "engaged")
+                         collision_xy=coll, plan=s.predicted_world(), plan_engaged=s.loop.mode == "engaged",
+                         guides=s.guides(GUIDE_LENGTH_M) if aids else None, bands=s.bands() if aids else None,
+                         route=route[0] if route is not None else None)
+
+    # --- aids ------------------------------------------------------------------------------------------
+    def route_visible(self) -> bool:
+        s = self.session
+        return s.episode.distance_class == "long" or s.episode.route_distance_m > 25.0
+
+    def minimap_visible(self) -> bool:
+        return self.route_visible() if self.show_minimap is None else self.show_minimap
+
+    def _route(self):
+        if not (self.show_aids and self.route_visible()):
+            return None
+        r = self.session.route()
+        if r is None or r[1] < 2.0:               # at the slot: the guide lines take over
+            return None
+        return r
+
+    def reversing_view(self) -> bool:
+        """The large rear camera view with guide lines: while R is selected and cameras are on."""
+        return self.show_cams and self.session.driver.gear is Gear.R
+
+    def rear_view_image(self, size: tuple[int, int]):
+        """The rear camera frame with the predicted path's guide lines projected into it (BGR, `size`),
+        or None without a rear camera image."""
+        from parkpilot.app.aids import BAND_GREEN, BAND_RED, BAND_YELLOW, EDGE, TRACK_REAR, project_guides
+        s = self.session
+        cal = next((c for c in getattr(s.vehicle, "cameras", []) if c.name == "rear"), None)
+        img = s.cameras.get("rear")
+        if cal is None or img is None:
+            return None
+        img = img.copy()
+        sc = max(1, int(round(img.shape[1] / 320)))
+        for pts, kind in project_guides(cal, s.guides(GUIDE_LENGTH_M)):
+            if kind == "front_track":
+                continue
+            if kind.startswith("mark:"):
+                d = float(kind[5:])
+                colour, th = (BAND_RED if d <= 1.0 else BAND_YELLOW if d <= 2.0 else BAND_GREEN), 2 * sc
+            else:
+                colour, th = (EDGE, 2 * sc) if kind == "edge" else (TRACK_REAR, sc)
+            cv2.polylines(img, [np.round(pts * 4).astype(np.int32)], False, colour, th, cv2.LINE_AA, shift=2)
+        return cv2.resize(img, size, interpolation=cv2.INTER_AREA if size[0] < img.shape[1] else cv2.INTER_LINEAR)
+
+    def minimap_image(self, max_size: tuple[int, int]):
+        """The whole lot, small, with the route, the target and the car (BGR), or None."""
+        s = self.session
+        if self._minimap is None:
+            bg = self.renderer.background
+            k = min(max_size[0] / bg.shape[1], max_size[1] / bg.shape[0])
+            small = cv2.resize(bg, (max(int(bg.shape[1] * k), 1), max(int(bg.shape[0] * k), 1)),
+                               interpolation=cv2.INTER_AREA)
+            self._minimap = (small, k)
+        small, k = self._minimap
+        img = small.copy()
+        f = self.renderer.frame
+
+        def px(pts):
+            pts = np.asarray(pts, dtype=float).reshape(-1, 2)
+            return np.round(np.stack([(pts[:, 0] - f.x0) * f.s * k, (f.y1 - pts[:, 1]) * f.s * k], 1) * 4
+                            ).astype(np.int32)
+        route = self._route()
+        if route is not None:
+            cv2.polylines(img, [px(route[0])], False, (255, 150, 40), 2, cv2.LINE_AA, shift=2)
+        cv2.polylines(img, [px(s.episode.target.corners())], True, (0, 200, 255), 2, cv2.LINE_AA, shift=2)
+        pose = s.pose()
+        c = px([[pose.x, pose.y]])[0]
+        nose = px([[pose.x + 3.0 * math.cos(pose.yaw), pose.y + 3.0 * math.sin(pose.yaw)]])[0]
+        cv2.circle(img, (int(c[0]), int(c[1])), 4 * 4, (30, 140, 230), -1, cv2.LINE_AA, shift=2)
+        cv2.line(img, (int(c[0]), int(c[1])), (int(nose[0]), int(nose[1])), (255, 255, 255), 2, cv2.LINE_AA, shift=2)
+        return img
 
     def _camera_surfaces(self):
         s = self.session
@@ -344,10 +437,16 @@ class DriveApp:
         tw = (pw - 12) // 2
         cams = list(getattr(self.session.vehicle, "cameras", []))
         aspect = (cams[0].height / cams[0].width) if cams else 0.75
-        return tw, int(tw * aspect)
+        th = int(tw * aspect)
+        max_th = (self.panel_rect.h - PANEL_MIN_H - 12) // 2       # the HUD below keeps its height
+        if th > max_th:
+            th = max(max_th, 8)
+            tw = int(th / aspect)
+        return tw, th
 
     def render(self) -> None:
         pg, hud = self.pg, self.hud
+        hud.begin_frame()
         self._setup_episode_view()
         img = self.view.render(self.view_state())
         self.screen.blit(pg.image.frombuffer(img.tobytes(), (img.shape[1], img.shape[0]), "BGR"),
@@ -358,7 +457,20 @@ class DriveApp:
         pg.draw.rect(self.screen, (14, 15, 18), pr)
         tw, th = self._thumb_size()
         order = [c.name for c in getattr(self.session.vehicle, "cameras", [])] or sorted(self.session.cameras)
-        if self.show_cams:
+        if self.reversing_view():
+            rh = 2 * th + 4
+            rw = min(pr.w - 8, int(rh * tw / max(th, 1)))
+            rect = pg.Rect(pr.x + 4, pr.y + 4, rw, rh)
+            img = self.rear_view_image((rw, rh))
+            if img is not None:
+                self.screen.blit(pg.image.frombuffer(img.tobytes(), (rw, rh), "BGR"), rect.topleft)
+            else:
+                pg.draw.rect(self.screen, (35, 35, 40), rect)
+                hud.blit_text(self.screen, "no rear image yet", rect.center, 22, (120, 120, 120), anchor="center")
+            hud.shade(self.screen, pg.Rect(rect.x, rect.y, 150, 22), 140)
+            hud.blit_text(self.screen, "REAR VIEW (R)", (rect.x + 5, rect.y + 3), 22, (255, 190, 40), True)
+            cam_bottom = rect.bottom + 4
+        elif self.show_cams:
             surfs = self._camera_surfaces()
             for i, name in enumerate(order[:4]):
                 x = pr.x + 4 + (i % 2) * (tw + 4)
@@ -388,6 +500,17 @@ class DriveApp:
                 live.append((level, text, min(1.0, (life - age) / 1.0)))
         self._toasts = [t for t in self._toasts if now - t[2] < (10.0 if t[0] == "error" else 4.0)]
         hud.draw_autonomy(self.screen, st, self.view_rect)
+        self.minimap_rect = None
+        if self.minimap_visible():
+            vr = self.view_rect
+            mm = self.minimap_image((int(min(240, 0.3 * vr.w)), int(min(180, 0.25 * vr.h))))
+            if mm is not None:
+                top = max(hud.top_bottom, vr.y + 38) + 6
+                rect = pg.Rect(vr.right - 8 - mm.shape[1], top, mm.shape[1], mm.shape[0])
+                self.screen.blit(pg.image.frombuffer(mm.tobytes(), (mm.shape[1], mm.shape[0]), "BGR"), rect.topleft)
+                pg.draw.rect(self.screen, (200, 200, 200), rect, 1)
+                self.minimap_rect = rect
+        hud.draw_aids(self.screen, st, self.view_rect, self.minimap_rect)
         hud.draw_messages(self.screen, live, self.view_rect)
         hud.draw_banner(self.screen, st, self.view_rect)
         if self.show_help:

@@ -63,21 +63,26 @@ def run(args) -> int:
     return 0
 
 
+def plural(n, word: str) -> str:
+    """`1 episode`, `2 episodes`, `0 episodes`."""
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
 def print_summary(s: dict, file=None) -> None:
     # file None: print's own default, the sys.stdout of the call (a default of sys.stdout would bind the
     # stream of the first import, which a test's captured and closed stream can be)
     n = s["episodes"]
-    print(f"episodes {n}: success {s['success']} (tsr {100 * s['tsr']:.1f}%), accepted {s['accepted']} "
+    print(f"{plural(n, 'episode')}: success {s['success']} (tsr {100 * s['tsr']:.1f}%), accepted {s['accepted']} "
           f"({100 * s['accept_rate']:.1f}%), collisions {s['collisions']}, planning failures "
           f"{s['planning_failures']}, timeouts {s['timeouts']}", file=file)
     if s.get("mean_position_error_m") is not None:
         print(f"accuracy (successes): mean {s['mean_position_error_m']:.3f} m / {s['mean_heading_error_deg']:.2f} deg, "
               f"max {s['max_position_error_m']:.3f} m / {s['max_heading_error_deg']:.2f} deg", file=file)
-    print(f"mean episode {s['mean_time_s']:.1f} s simulated; {s['frames']} camera frames, "
-          f"{s['bytes'] / 1e6:.1f} MB kept in {s['kept']} files; {s['episodes_per_min']:.1f} episodes/min, "
-          f"{s['realtime_factor']:.1f}x real time per worker ({s['workers']} workers, {s['wall_s']:.0f} s)",
+    print(f"mean episode {s['mean_time_s']:.1f} s simulated; {plural(s['frames'], 'camera frame')}, "
+          f"{s['bytes'] / 1e6:.1f} MB kept in {plural(s['kept'], 'file')}; {s['episodes_per_min']:.1f} episodes/min, "
+          f"{s['realtime_factor']:.1f}x real time per worker ({plural(s['workers'], 'worker')}, {s['wall_s']:.0f} s)",
           file=file)
     for cls, r in s.get("by_range", {}).items():
-        print(f"  {cls}: {r['episodes']} episodes, tsr {100 * r['tsr']:.1f}%, accepted "
+        print(f"  {cls}: {plural(r['episodes'], 'episode')}, tsr {100 * r['tsr']:.1f}%, accepted "
               f"{100 * r['accept_rate']:.1f}%, collisions {r['collisions']}, mean {r['mean_time_s']:.1f} s",
               file=file)

@@ -27,12 +27,13 @@ _COLOURS = [(255, 80, 255), (0, 220, 255), (80, 255, 80), (255, 160, 0), (0, 80,
 def register(sub) -> None:
     p = sub.add_parser("demo", help="collect a few expert episodes and plot their paths")
     p.add_argument("--out", default="demo_out", help="output folder (recordings, summary, demo_paths.png)")
-    p.add_argument("--scene", default=str(DEFAULT_SCENE))
+    p.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene file (default: the default lot)")
     p.add_argument("--short", type=_int_in(0, 1000), default=3, help="short-range episodes")
     p.add_argument("--long", type=_int_in(0, 1000), default=1, help="long-range episodes")
-    p.add_argument("--seed", type=_int_in(0, 2**63 - 1), default=0)
-    p.add_argument("--workers", type=_int_in(1, 256), default=2)
-    p.add_argument("--no-cameras", action="store_true")
+    p.add_argument("--seed", type=_int_in(0, 2**63 - 1), default=0,
+                   help="first seed (default 0): short episodes use seed, seed+1, ..., long ones seed+1000, ...")
+    p.add_argument("--workers", type=_int_in(1, 256), default=2, help="parallel episode workers (default 2)")
+    p.add_argument("--no-cameras", action="store_true", help="record no camera images (smaller, faster)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object (last line)")
     p.set_defaults(func=run)
 
@@ -54,7 +55,7 @@ def run(args) -> int:
     if missing:
         print("parkpilot demo: cannot run the expert yet, missing: " + "; ".join(missing), file=sys.stderr)
         return 1
-    from parkpilot.commands.collect import print_summary
+    from parkpilot.commands.collect import plural, print_summary
     from parkpilot.collection import CollectConfig, collect, summarize, write_resolved_config
     from parkpilot.scene import load_scene
 
@@ -96,7 +97,7 @@ def run(args) -> int:
     png = run_dir / "demo_paths.png"
     draw_paths(scene, results, png)
     shutil.copyfile(png, out / "demo_paths.png")
-    print(f"wrote {out / 'demo_paths.png'} and {sum(r.kept for r in results)} recordings, summary and "
+    print(f"wrote {out / 'demo_paths.png'} and {plural(sum(r.kept for r in results), 'recording')}, summary and "
           f"configs in {run_dir}")
     if args.json:
         print(json.dumps(summary))

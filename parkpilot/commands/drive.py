@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 from parkpilot.scene import DEFAULT_SCENE
 
@@ -31,6 +32,11 @@ def register(sub) -> None:
                    help="advance a fixed 2 ticks per frame instead of following wall time (deterministic)")
     p.add_argument("--screenshot", default=None, help="save the last frame as a PNG")
     p.add_argument("--json", action="store_true", help="print a JSON summary at the end")
+    p.add_argument("--steering", choices=("latch", "centre"), default="latch",
+                   help="latch: keys step the wheel and it stays where it was left (default); centre: it "
+                        "returns to straight when the keys are released")
+    p.add_argument("--speed-limit", type=float, default=8.0, metavar="KMH",
+                   help="speed limiter in km/h (default 8; 0 for none); Shift limits to 3 km/h")
     p.add_argument("--model", default=None, metavar="CKPT",
                    help="a trained checkpoint folder: Tab engages the model (through the MPC and the safety "
                         "supervisor, which may refuse and says why); any driving key takes over at once")
@@ -71,9 +77,14 @@ def run(args: argparse.Namespace) -> int:
         output_dir(args.out, field="--out")          # one line and exit 2 before any window opens
     if args.screenshot:
         output_file(args.screenshot, field="--screenshot", suffixes=(".png",))
+    if not (math.isfinite(args.speed_limit) and args.speed_limit >= 0):
+        from parkpilot.errors import ConfigError
+        raise ConfigError(f"expected km/h >= 0, got {args.speed_limit}", field="--speed-limit")
     options = DriveOptions(scene=args.scene, seed=args.seed, range=args.range, out=args.out,
                            record=not args.no_record, keep_only_accepted=args.keep_only_accepted,
-                           jpeg_quality=args.jpeg_quality, model=args.model, **_vehicle_options(args))
+                           jpeg_quality=args.jpeg_quality, model=args.model,
+                           steering=args.steering, speed_limit_kmh=args.speed_limit or None,
+                           **_vehicle_options(args))
     session = DriveSession(options)
     config = AppConfig(size=(w, h), view_width=max(w - 480, 480), heading_up=not args.north_up,
                        fps_cap=args.fps_cap, lockstep=args.lockstep, headless=args.headless)

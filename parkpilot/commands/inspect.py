@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from parkpilot.recording.inspection import outcome_details, outcome_line
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("inspect", help="summarise a recording (.mcap)",
@@ -32,11 +34,9 @@ def format_summary(info: dict) -> str:
              f"started {meta['start_time'] or '?'}  ended {meta['end_time'] or '?'}",
              f"duration {info['duration_s']:.2f} s, {info['ticks']} ticks, {info['messages']} messages"]
     outcome = info["outcome"]
-    if outcome is None:
-        lines.append("outcome: none recorded (episode did not finish cleanly)")
-    else:
-        rest = ", ".join(f"{k}={v}" for k, v in outcome.items() if k != "outcome")
-        lines.append(f"outcome: {outcome.get('outcome', '?')}" + (f" ({rest})" if rest else ""))
+    lines.append("outcome: " + outcome_line(outcome, meta.get("target_label") or ""))
+    if outcome:
+        lines.extend(outcome_details(outcome))
     if info["recovery"]:
         rec = info["recovery"]
         lines.append(f"recovered from {rec.get('source')}: dropped {rec.get('dropped_bytes')} bytes, "

@@ -17,8 +17,8 @@ def register(sub) -> None:
                                    "supervisor mode with the recording (exit 1 on any difference). "
                                    "--check-sim: re-simulate a simulator recording from its seed and recorded "
                                    "commands and report the largest difference to the recorded ground truth "
-                                   "(exit 1 above --tolerance). --video: write an MP4 of the top-down "
-                                   "view with the camera thumbnails.")
+                                   "(exit 1 above --tolerance). --video: write an H.264 MP4 of the "
+                                   "top-down view with the camera thumbnails.")
     p.add_argument("file", help="recording (.mcap), or a CAN log (.asc, .blf, candump .log): decoded, "
                                 "checked and run through the EKF headless")
     p.add_argument("--check", action="store_true",
@@ -30,7 +30,9 @@ def register(sub) -> None:
     p.add_argument("--tolerance", type=float, default=None,
                    help="--check: largest allowed difference of any number (default 0: exact); --check-sim: "
                         "of position (m), heading, speed and the rest (default 1e-9)")
-    p.add_argument("--video", default=None, metavar="OUT.mp4", help="write a video (mp4v)")
+    p.add_argument("--video", default=None, metavar="OUT.mp4",
+                   help="write an H.264 MP4 (plays in a browser) of the top-down view with the cameras, the "
+                        "supervisor's mode changes, collisions and the outcome; prints the size written")
     p.add_argument("--fps", type=float, default=25.0, help="video frame rate (default 25)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--can-profile", default=None, metavar="CAR.toml",
@@ -121,8 +123,13 @@ def run(args: argparse.Namespace) -> int:
               + (f"; vs ground truth max {p['max_diff_to_truth_m']:.2f} m" if p["max_diff_to_truth_m"] is not None else ""))
     if "video" in out:
         v = out["video"]
-        print(f"wrote {v['video']} ({v['frames']} frames, {v['size'][0]}x{v['size'][1]}, {v['bytes'] / 1e6:.1f} MB)")
+        print(f"wrote {v['video']} ({v['frames']} frames, {v['size'][0]}x{v['size'][1]} H.264, "
+              f"{_size(v['bytes'])}, {v['bytes']:,} bytes)")
     return rc
+
+
+def _size(n: int) -> str:
+    return f"{n / 1e6:.1f} MB" if n >= 1e6 else f"{n / 1e3:.1f} kB"
 
 
 def _process_replay_line(file: str, c: dict) -> str:

@@ -12,11 +12,11 @@ def register(sub) -> None:
     p = sub.add_parser("scenes", help="validate and draw scene files")
     ssub = p.add_subparsers(dest="scenes_command", metavar="ACTION", required=True)
     v = ssub.add_parser("validate", help="check a scene file and print a summary")
-    v.add_argument("file")
+    v.add_argument("file", help="scene file (.toml)")
     v.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     v.set_defaults(func=_validate)
     s = ssub.add_parser("show", help="draw a scene to a PNG")
-    s.add_argument("file")
+    s.add_argument("file", help="scene file (.toml)")
     s.add_argument("--png", required=True, help="output PNG path")
     s.add_argument("--seed", type=int, default=None, help="also draw a sampled episode (parked cars, target)")
     s.add_argument("--px-per-m", type=_px_per_m, default=8.0,

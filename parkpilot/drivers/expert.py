@@ -6,8 +6,9 @@ Reeds-Shepp manoeuvre into the target slot ending on a slow straight runway, all
 against the episode's parked cars and the scene's walls, curbs, pillars and islands. The MPC
 PathTracker follows it (stops and shifts gear at cusps). Corrections, all from the EKF's pose:
 
-- drift: off the path by more than a threshold, it replans from where it is (the whole route while
-  cruising, only the manoeuvre near the slot);
+- drift: off the path by more than a threshold, turned away from it by more than a heading limit, or
+  closer to an obstacle than the plan's margin allowed for, it replans from where it is (the whole route
+  while cruising, only the manoeuvre near the slot);
 - cusps: standing at a cusp of the manoeuvre it plans the rest again (same direction off, no more
   cusps), so the error of one leg does not carry into the next;
 - the final straight: entering it, it re-plans it as a gentle curve from the car's real pose onto the
@@ -41,6 +42,11 @@ class ExpertConfig:
     park: str = "reverse"                       # reverse | forward | either
     replan_cross_track_m: float = 0.6           # while cruising
     replan_cross_track_manoeuvre_m: float = 0.35
+    # Heading error and clearance are triggers too: a leg that drifts in heading at a small cross-track
+    # error is on its way into something (the cross-track error grows only later, too late).
+    replan_heading_deg: float = 8.0             # while cruising
+    replan_heading_manoeuvre_deg: float = 6.0
+    replan_clearance_fraction: float = 0.5      # the car's footprint has lost this much of the plan's margin
     max_replans: int = 6
     replan_cooldown_s: float = 2.0
     settle_sigma_m: float = 0.35                # plan once the EKF's position sigma is below this ...
@@ -288,14 +294,15 @@ class ExpertDriver:
         hi = min(self._idx + 200, len(path))
         self._idx = path.nearest(ego.x, ego.y, lo, hi)
         phase = int(path.phase[self._idx])
-        err = abs(self.tracker.cross_track_error)
-        limit = (self.config.replan_cross_track_m if phase in (CRUISE_ROAD, CRUISE_LOT)
-                 else self.config.replan_cross_track_manoeuvre_m)
-        if phase == FINAL or err <= limit:
+        if phase == FINAL:
+            return
+        why = self._replan_reason(ego, phase)
+        if why is None:
             return
         if self.replans >= self.config.max_replans or ego.t - self._t_replan < self.config.replan_cooldown_s:
             return
         self._t_replan = ego.t
+        err = why
         try:
             if phase == MANOEUVRE or self._idx >= plan.handover_index:
                 new = self.planner.plan_manoeuvre(ego.pose, self.target, ego.v, park=plan.info.get("park"))
@@ -303,10 +310,31 @@ class ExpertDriver:
                 new = self.planner.plan(ego.pose, self.target, ego.v)
         except PlanningError as exc:
             self.replan_failures += 1
-            self.events.append((ego.t, f"replan failed ({err:.2f} m off): {exc}"))
+            self.events.append((ego.t, f"replan failed ({err}): {exc}"))
             return
         self.replans += 1
-        self._set_plan(new, ego.t, f"replan ({err:.2f} m off)")
+        self._set_plan(new, ego.t, f"replan ({err})")
+
+    def _replan_reason(self, ego: EgoState, phase: int) -> str | None:
+        """Why the car should plan again from where it is (None: it need not): off the path by more
+        than the cross-track limit, turned away from it by more than the heading limit, or closer to
+        an obstacle than the plan allowed for (its margin, less `replan_clearance_fraction` of it)."""
+        cfg = self.config
+        cruising = phase in (CRUISE_ROAD, CRUISE_LOT)
+        err = abs(self.tracker.cross_track_error)
+        if err > (cfg.replan_cross_track_m if cruising else cfg.replan_cross_track_manoeuvre_m):
+            return f"{err:.2f} m off"
+        path = self.plan.path
+        dyaw = abs(math.degrees(math.remainder(ego.yaw - float(path.yaw[self._idx]), 2 * math.pi)))
+        if dyaw > (cfg.replan_heading_deg if cruising else cfg.replan_heading_manoeuvre_deg):
+            return f"{dyaw:.1f} deg off"
+        m = self.plan.margin
+        keep = (1.0 - cfg.replan_clearance_fraction) * (m.cruise if cruising else m.manoeuvre)
+        pose = np.array([[ego.x, ego.y, ego.yaw]])
+        if keep > 0 and self.planner.checker.colliding(pose, keep)[0] and \
+                not self.planner.checker.colliding(path.poses[self._idx:self._idx + 1], keep)[0]:
+            return f"clearance under {keep:.2f} m"
+        return None
 
 
 def _make_tracker(params: VehicleParams, pcfg: PlannerConfig, config: ExpertConfig,

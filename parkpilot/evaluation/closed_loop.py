@@ -33,7 +33,7 @@ from parkpilot.evaluation.trajectory_metrics import trajectory_metrics
 OUTCOMES = ("success", "target_failure", "not_target", "collision", "timeout", "not_parked", "planning_failure")
 
 CSV_FIELDS = ("index", "seed", "range", "driver", "outcome", "success", "position_error_m", "heading_error_deg",
-              "sim_s", "wall_s", "target", "collision", "emergency_stops", "soft_stops", "takeovers",
+              "sim_s", "still_s", "wall_s", "target", "collision", "emergency_stops", "soft_stops", "takeovers",
               "engage_refusals", "engaged_s", "plans", "planner_p50_ms", "planner_p99_ms", "mpc_p99_ms",
               "ticks_waited", "planner_errors", "driver_errors", "ol_l2_m", "ol_hausdorff_m", "ol_fourier",
               "file", "detail")

@@ -388,6 +388,11 @@ _SCHEMAS: dict[str, dict] = {
 }
 
 
+from parkpilot.recording import foxglove as _fox  # noqa: E402  (Foxglove's scene channels, schema 1.3)
+
+_SCHEMAS.update(_fox.SCHEMAS)
+
+
 def schema_bytes(name: str) -> bytes:
     return json.dumps(_SCHEMAS[name], separators=(",", ":")).encode()
 
@@ -402,6 +407,9 @@ def schema_for_topic(topic: str) -> str:
              GROUND_TRUTH: "parkpilot.VehicleTruth", CAN_FRAMES: "parkpilot.CanFrame"}
     if topic in fixed:
         return fixed[topic]
+    fox = _fox.schema_for_topic(topic)
+    if fox is not None:
+        return fox
     if topic.startswith(CAMERA_PREFIX):
         return IMAGE_SCHEMA
     if topic.startswith(COMMAND_PREFIX):

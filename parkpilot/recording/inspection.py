@@ -70,6 +70,7 @@ def inspect_file(path: str | Path) -> dict:
             "driver": meta.driver,
             "episode_range": meta.episode_range,
             "target_slot": meta.target_slot,
+            "target_label": slot_label(meta),
             "cameras": [c.get("name", "?") for c in meta.cameras if isinstance(c, dict)],
             "start_time": meta.start_time,
             "end_time": meta.end_time,
@@ -77,3 +78,62 @@ def inspect_file(path: str | Path) -> dict:
             "extra": meta.extra,
         },
     }
+
+
+def slot_label(meta) -> str:
+    """The target slot as a person reads it ("D12"), from a recording's metadata; "" when unknown."""
+    episode = meta.extra.get("episode") if isinstance(meta.extra, dict) else None
+    if isinstance(episode, dict) and episode.get("target_label"):
+        return str(episode["target_label"])
+    slot = meta.target_slot if isinstance(meta.target_slot, dict) else {}
+    if slot.get("row") is not None and slot.get("index") is not None:
+        return f"{slot['row']}{slot['index']}"
+    return ""
+
+
+def _round(v, digits: int):
+    return round(v, digits) if isinstance(v, float) else v
+
+
+def outcome_line(outcome: dict | None, label: str = "") -> str:
+    """One readable line for a recorded outcome: `success in D12: 0.12 m, 0.4 deg off (accepted)`."""
+    if not outcome:
+        return "none recorded (episode did not finish cleanly)"
+    name = str(outcome.get("outcome", "?")).replace("_", " ")
+    head = name + (f" in {label}" if label else "")
+    bits = []
+    pos, yaw = outcome.get("position_error_m"), outcome.get("heading_error_deg")
+    if isinstance(pos, int | float) and isinstance(yaw, int | float):
+        bits.append(f"{pos:.2f} m, {yaw:.1f} deg off" + (" (accepted)" if outcome.get("accepted") else
+                                                          " (not accepted)" if "accepted" in outcome else ""))
+    c = outcome.get("collision")
+    if isinstance(c, dict):
+        bits.append(f"collision with {c.get('name') or c.get('kind') or '?'}"
+                    + (f" at {float(c['t']):.2f} s" if isinstance(c.get("t"), int | float) else ""))
+    elif c:
+        bits.append(f"collision with {c}")
+    if outcome.get("detail"):
+        bits.append(str(outcome["detail"]))
+    t = outcome.get("t", outcome.get("episode_s"))
+    if isinstance(t, int | float):
+        bits.append(f"after {t:.1f} s")
+    return head + (": " + "; ".join(bits) if bits else "")
+
+
+def outcome_details(outcome: dict) -> list[str]:
+    """The outcome's other fields, one `key: value` line each, floats rounded, long lists cut."""
+    shown = {"outcome", "position_error_m", "heading_error_deg", "accepted", "collision", "detail", "t"}
+    lines = []
+    for k in sorted(outcome):
+        if k in shown:
+            continue
+        v = outcome[k]
+        if isinstance(v, dict):
+            v = ", ".join(f"{a}={_round(b, 3)}" for a, b in v.items() if not isinstance(b, dict | list)) \
+                + ("" if all(not isinstance(b, dict | list) for b in v.values()) else ", ...")
+        elif isinstance(v, list):
+            v = "; ".join(str(x) for x in v[:3]) + (f"; ... ({len(v)} in all)" if len(v) > 3 else "")
+        else:
+            v = _round(v, 3)
+        lines.append(f"  {k}: {v}")
+    return lines

@@ -85,6 +85,9 @@ class EpisodeMetadata:
     start_time: str = ""                 # ISO 8601 UTC wall clock; set by the writer
     end_time: str = ""                   # ISO 8601 UTC; from the outcome record (empty if none)
     parkpilot_version: str = ""          # set by the writer
+    # Not stored as such: the (scene, episode) a simulator recorder had at hand, from which the writer draws
+    # the lot for Foxglove (/scene/lot) without parsing the scene text again. None: drawn from scene_text.
+    lot: Any = field(default=None, compare=False, repr=False)
 
     def to_record(self) -> dict[str, str]:
         """The `parkpilot.episode` metadata record (end_time lives in the outcome record)."""
@@ -321,4 +324,4 @@ def sim_episode_metadata(scene, episode, *, driver: str, params, cameras, sim_ve
     return EpisodeMetadata(scene_text=scene.text, scene_sha256=scene.sha256, scene_name=scene.name,
                            seed=episode.seed, vehicle=params.to_dict(), cameras=[c.to_dict() for c in cameras],
                            target_slot=dataclasses.asdict(episode.target), driver=driver,
-                           episode_range=episode.distance_class, extra=more)
+                           episode_range=episode.distance_class, extra=more, lot=(scene, episode))

@@ -11,7 +11,10 @@ from parkpilot.errors import RecordingError
 # 1.1: /supervisor/events (parkpilot.SupervisorEvent); /supervisor/mode carries the supervisor's real
 #      mode (manual | engaged | overriding | soft_stop | emergency_stop) instead of a fixed label.
 # 1.2: /can/frames (parkpilot.CanFrame): the raw frames of drives over CAN, besides the decoded streams.
-SCHEMA_VERSION = "1.2"
+# 1.3: Foxglove's scene channels (parkpilot/recording/foxglove.py): /tf (foxglove.FrameTransforms),
+#      /scene/lot (foxglove.SceneUpdate, once), /calibration/NAME (foxglove.CameraCalibration),
+#      /planning/trajectory (foxglove.PosesInFrame); derived data that parkpilot's readers skip.
+SCHEMA_VERSION = "1.3"
 READABLE_MAJOR = 1
 
 

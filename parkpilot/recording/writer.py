@@ -10,6 +10,8 @@ Each tick's messages end with a `/tick` stamp, so recovery can drop a tick that 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -20,6 +22,7 @@ from mcap.writer import Writer
 from parkpilot import __version__
 from parkpilot.errors import RecordingError
 from parkpilot.recording import codec
+from parkpilot.recording import foxglove as fox
 from parkpilot.recording.container import (FLUSH_INTERVAL_S, LIBRARY, MESSAGE_ENCODING, SCHEMA_ENCODING,
                                            CHUNK_SIZE, finish_open_chunk, new_mcap_writer)
 from parkpilot.recording.durable import move_into_place, sync_dir, sync_file
@@ -87,6 +90,9 @@ class EpisodeWriter:
             scene_sha256=metadata.scene_sha256 or (sha256_text(metadata.scene_text)
                                                    if metadata.scene_text else ""))
         self.ticks = 0
+        self._cameras = _calibrations(self.metadata.cameras)     # name -> CameraCalibration, for Foxglove
+        self._calibration_due: dict[str, float] = {}             # name -> next time its calibration is due
+        self._plan_due = -math.inf
         self.first_t: float | None = None
         self.last_t: float | None = None
         self._state = "open"
@@ -124,11 +130,15 @@ class EpisodeWriter:
                    mode: str | None = None, truth: VehicleTruth | None = None,
                    keys: Iterable[KeyEvent] | None = None,
                    events: Iterable[dict] | None = None,
-                   can_frames: Iterable[CanFrame] | None = None) -> None:
+                   can_frames: Iterable[CanFrame] | None = None, plan=None) -> None:
         """Record one tick at time `t` (monotonic s). Every argument but t may be None/empty.
 
         `events`: the supervisor's events of this tick (SupervisorEvent.to_dict()), on /supervisor/events.
         `can_frames`: a CAN car's raw frames of this tick (received and sent), on /can/frames.
+        `plan`: the autonomous driver's plan of this tick (loop.PlanStatus: `points`, (N, 2) in the current
+        ego frame), on /planning/trajectory for Foxglove at most every PLAN_PERIOD_S (it is not read back).
+        Foxglove's scene channels (/tf, /scene/lot, /calibration/NAME; parkpilot/recording/foxglove.py) are
+        derived here from the same arguments and the metadata.
         Everything is encoded before anything is written, so bad input (ValueError) leaves no half
         tick behind; the `/tick` stamp goes last and commits the tick."""
         self._require("open")
@@ -163,6 +173,7 @@ class EpisodeWriter:
             add(codec.CAN_FRAMES, max(frame.t, 0.0), codec.encode_can_frame(frame))
         if truth is not None:
             add(codec.GROUND_TRUTH, truth.t, codec.encode_truth(truth))
+        self._add_foxglove(add, t, bundle, ego, truth, plan)
         add(codec.TICK, t, codec.encode_tick(TickStamp(t, self.ticks, None if bundle is None
                                                        else float(bundle.t))))
         try:
@@ -182,6 +193,36 @@ class EpisodeWriter:
             # the mcap writer's state is unknown now; stop, keeping what is on disk recoverable
             self._close_quietly()
             raise RecordingError(f"cannot write recording: {exc}", source=str(self.partial_path)) from None
+
+    def _add_foxglove(self, add, t: float, bundle, ego, truth, plan) -> None:
+        """Foxglove's view of this tick: transforms, camera calibrations, the lot (first tick), the plan."""
+        if self.ticks == 0:
+            lot = _lot_update(self.metadata, t)
+            if lot is not None:
+                add(fox.SCENE, t, lot)
+        transforms = []
+        if ego is not None:
+            tf = fox.pose_transform(ego.t, fox.CAR, ego.x, ego.y, ego.yaw)
+            if tf is not None:
+                transforms.append(tf)
+        if truth is not None:
+            tf = fox.pose_transform(truth.t, fox.CAR_TRUTH, truth.x, truth.y, truth.yaw)
+            if tf is not None:
+                transforms.append(tf)
+        for name, frame in (bundle.cameras.items() if bundle is not None else ()):
+            cal = self._cameras.get(name)
+            if cal is None or frame.t < self._calibration_due.get(name, -math.inf):
+                continue
+            self._calibration_due[name] = frame.t + fox.CALIBRATION_PERIOD_S
+            add(fox.calibration_topic(name), frame.t, fox.camera_calibration(frame.t, cal))
+            transforms.append(fox.camera_transform(frame.t, cal))
+        if transforms:
+            add(fox.TF, t, fox.frame_transforms(transforms))
+        points = getattr(plan, "points", None)
+        if points is not None and len(points) and t >= self._plan_due:
+            self._plan_due = t + fox.PLAN_PERIOD_S
+            at = ego.t if ego is not None else t
+            add(fox.PLAN, t, fox.poses_in_frame(at, points))
 
     def _flush_due(self, t: float) -> bool:
         return (t - self._synced_t >= self.flush_interval_s or t < self._synced_t
@@ -260,6 +301,70 @@ class EpisodeWriter:
     @property
     def duration_s(self) -> float:
         return 0.0 if self.first_t is None else self.last_t - self.first_t
+
+
+def _calibrations(cameras: list) -> dict:
+    from parkpilot.types import CameraCalibration
+    out = {}
+    for c in cameras:
+        try:
+            cal = CameraCalibration.from_dict(c)
+        except (TypeError, ValueError):
+            continue                       # validated elsewhere; Foxglove just gets no calibration for it
+        out[cal.name] = cal
+    return out
+
+
+@functools.lru_cache(maxsize=4)
+def _parse_scene(text: str):
+    from parkpilot.scene import parse_scene
+    return parse_scene(text, "scene_text")
+
+
+def _lot_update(meta: EpisodeMetadata, t: float) -> dict | None:
+    """The lot as a foxglove.SceneUpdate: from the recorder's own scene and episode when it handed them
+    over (EpisodeMetadata.lot), else from the recorded scene text, with the parked cars drawn in the slots
+    the episode occupied. None without a scene (a real car's recording)."""
+    from parkpilot.recording.inspection import slot_label
+    if meta.lot is not None:
+        scene, episode = meta.lot
+        return fox.scene_update(t, scene, episode.target, episode.parked, slot_label(meta))
+    if not meta.scene_text:
+        return None
+    try:
+        scene = _parse_scene(meta.scene_text)
+    except Exception:                     # noqa: BLE001 - a drawing aid never stops a recording
+        return None
+    by_id = {s.id: s for s in scene.slots}
+    target = by_id.get(meta.target_slot.get("id")) if isinstance(meta.target_slot, dict) else None
+    episode = meta.extra.get("episode") if isinstance(meta.extra, dict) else None
+    occupied = episode.get("occupied", []) if isinstance(episode, dict) else []
+    v = meta.vehicle or {}
+    parked = [_SlotCar(by_id[i], float(v.get("length", 4.7)), float(v.get("width", 1.9)),
+                       float(v.get("height", 1.5))) for i in occupied if isinstance(i, int) and i in by_id]
+    return fox.scene_update(t, scene, target, parked, slot_label(meta))
+
+
+@dataclasses.dataclass(frozen=True)
+class _SlotCar:
+    """A parked car drawn in the middle of its slot (where the recording holds no exact pose)."""
+    slot: object
+    length: float
+    width: float
+    height: float
+    color: tuple = (90, 90, 90)
+
+    @property
+    def x(self):
+        return self.slot.x
+
+    @property
+    def y(self):
+        return self.slot.y
+
+    @property
+    def yaw(self):
+        return self.slot.yaw
 
 
 _SENSOR_ENCODERS = {"imu": codec.encode_imu, "wheel_speed": codec.encode_wheel_speed,

@@ -13,6 +13,9 @@
    by a margin; the first free one wins. Margins are tried from generous to tight, so a tight slot
    still gets a path, and a generous margin is never given up for a slightly shorter path.
 
+A car that starts closer to something than the margins (by a wall) is not blocked by it: the first
+`start_grace_m` of a path from its own pose are checked with at most half its clearance there.
+
 No free candidate at any margin raises PlanningError.
 """
 from __future__ import annotations
@@ -66,6 +69,9 @@ class PlannerConfig:
     step_m: float = 0.1                                    # manoeuvre sampling
     start_join_radius_factor: float = 1.1                  # the start curvature the route may need
     max_manoeuvre_m: float = 60.0
+    # A car that starts closer to something than the margins (a start by a wall) is not blocked by it:
+    # along the first `start_grace_m` of a path from its pose the margin is at most half its clearance.
+    start_grace_m: float = 1.5
     route: RouteConfig = field(default_factory=RouteConfig)
     speed: SpeedConfig = field(default_factory=SpeedConfig)
 
@@ -119,6 +125,7 @@ class ParkingPlanner:
     def plan(self, start: Pose2, target: Slot, v_start: float = 0.0) -> Plan:
         """Full plan: cruise to a hand-over pose, then the manoeuvre into the slot."""
         t0 = time.perf_counter()
+        self._set_start(start)
         access = self.scene.graph.slot_access(target)
         if access is None:
             raise PlanningError(f"slot {target.row}{target.index} opens onto no aisle", field="target_slot")
@@ -135,10 +142,36 @@ class ParkingPlanner:
         restrict the candidates: the direction it must set off in, the most cusps it may have (the
         runway's start counts), reverse- or forward-in."""
         t0 = time.perf_counter()
+        self._set_start(start)
         limits = {"first_direction": first_direction, "max_cusps": max_cusps, "park": park}
         plan = self._search(start, target, None, 0.0, v_start, limits)
         plan.info["plan_s"] = time.perf_counter() - t0
         return plan
+
+    # --- collision checks that know where the car starts --------------------------------------------
+    def _set_start(self, start: Pose2) -> None:
+        self._start = start
+        self._start_clear = float(self.checker.clearance(np.array([[start.x, start.y, start.yaw]]))[0])
+
+    def _hits(self, poses: np.ndarray, margin: float) -> np.ndarray:
+        """checker.colliding, except that a path leaving from the car's pose is checked with at most
+        half the car's clearance there along its first `start_grace_m` (see PlannerConfig)."""
+        poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+        start = getattr(self, "_start", None)
+        m0 = 0.5 * getattr(self, "_start_clear", math.inf)
+        if (start is None or m0 >= margin or not len(poses)
+                or math.hypot(poses[0, 0] - start.x, poses[0, 1] - start.y) > 0.01):
+            return self.checker.colliding(poses, margin)
+        s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poses[:, :2], axis=0).T))])
+        near = s <= self.config.start_grace_m
+        out = np.zeros(len(poses), dtype=bool)
+        out[near] = self.checker.colliding(poses[near], m0)
+        if (~near).any():
+            out[~near] = self.checker.colliding(poses[~near], margin)
+        return out
+
+    def _free(self, poses: np.ndarray, margin: float) -> bool:
+        return not self._hits(poses, margin).any()
 
     # --- cruise ---------------------------------------------------------------------------------------
     def _cruise(self, start: Pose2, access) -> tuple[Path | None, float]:
@@ -153,7 +186,7 @@ class ParkingPlanner:
         margin = self.config.margins[-1].cruise
         for back in (1.5, 3.0, 4.5, 6.0):
             rev = straight(start, back, -1, 0.1, CRUISE_LOT)
-            if not self.checker.free(rev.poses, margin):
+            if not self._free(rev.poses, margin):
                 break
             pose = rev.end_pose()
             r2 = cruise_path(self.scene, pose, access, self.corridor, self.config.route)
@@ -170,7 +203,7 @@ class ParkingPlanner:
         near = path.s <= 20.0
         if np.any(np.abs(path.curvature[near]) > kmax):
             return False
-        return self.checker.free(path.poses[near], self.config.margins[-1].cruise)
+        return self._free(path.poses[near], self.config.margins[-1].cruise)
 
     def _phase_by_place(self, p: Path) -> Path:
         inside = self.corridor.in_lot(p.xy)
@@ -196,7 +229,7 @@ class ParkingPlanner:
                 if best is not None and cost >= best[0]:
                     continue
                 p = rs.sample(start, cand, 0.1, CRUISE_ROAD)
-                if not rs.ends_at(p, goal) or not self.checker.free(p.poses, m):
+                if not rs.ends_at(p, goal) or not self._free(p.poses, m):
                     continue
                 best = (cost, p, j)
         if best is None:
@@ -289,7 +322,7 @@ class ParkingPlanner:
                     float(cruise.yaw[cand.handover]))
                 man = rs.sample(start_pose, cand.rs, cfg.step_m, MANOEUVRE)
                 checked += 1
-                if rs.ends_at(man, runway.start_pose()) and self.checker.free(man.poses, margin.manoeuvre):
+                if rs.ends_at(man, runway.start_pose()) and self._free(man.poses, margin.manoeuvre):
                     pieces = []
                     if cand.handover > 0:
                         pieces.append(cruise.slice(0, cand.handover))
@@ -314,7 +347,7 @@ class ParkingPlanner:
         """Last index up to which the cruise path is collision-free (-1 if none / no cruise)."""
         if cruise is None:
             return -1
-        hit = self.checker.colliding(cruise.poses, margin.cruise)
+        hit = self._hits(cruise.poses, margin.cruise)
         if not hit.any():
             return len(cruise) - 1
         return int(np.argmax(hit)) - 1

@@ -3,7 +3,8 @@ its target slot (and a little past it, where the parking manoeuvre may start), s
 car can drive.
 
 Routing is directed: the car goes the way it faces (no U-turns at junctions or on the spot), so the
-first edge is the one ahead of it and the edge it stands on is not used backwards.
+first edge is the one ahead of it and the edge it stands on is not used backwards. At a junction or a
+corner the edge it stands on is the one it faces along (locate_along), not merely the nearest.
 
 Smoothing is a bounded least-squares problem on lateral offsets d_i from a reference line c_i (the
 route, lightly pre-smoothed so it has normals n_i everywhere): the points p_i = c_i + d_i n_i minimise
@@ -96,7 +97,7 @@ def directed_route(graph: RoadGraph, pose: Pose2, access: Location, extension_m:
     Returns (points, arc length of the access point), or None if the access can't be reached without
     turning round. `inside(points) -> bool array` (e.g. Corridor.inside) cuts the extension where it
     leaves the drivable corridor."""
-    loc = graph.locate((pose.x, pose.y))
+    loc = locate_along(graph, pose)
     if loc is None:
         return None
     g = graph.g
@@ -136,6 +137,20 @@ def directed_route(graph: RoadGraph, pose: Pose2, access: Location, extension_m:
     a_oriented = LineString(graph.edge_coords(nb, access.v if from_u else access.u))
     parts.append(np.asarray(substring(a_oriented, 0.0, s_on).coords))
     return _finish(graph, parts, access, access.v if from_u else access.u, extension_m, inside)
+
+
+def locate_along(graph: RoadGraph, pose: Pose2, tie_m: float = 1.0) -> Location | None:
+    """The graph point the car is on, the way it faces: at a junction or a corner several edges are
+    (nearly) as close as the nearest one, and the nearest alone may run across the car (a car at the
+    corner of a road facing up its next leg, or at a T facing along the side street); among the edges
+    within `tie_m` of the nearest, the one whose tangent is best aligned with the car's heading (either
+    way along it) wins."""
+    near = graph.locate_all((pose.x, pose.y), tie_m)
+    if not near:
+        return None
+    # Alignment first; between edges about as well aligned (collinear pieces), the nearer.
+    return max(near, key=lambda loc: abs(math.cos(angle_diff(pose.yaw, loc.yaw)))
+               - 0.05 * math.hypot(loc.x - pose.x, loc.y - pose.y))
 
 
 def _finish(graph: RoadGraph, parts: list[np.ndarray], access: Location, towards: int, extension_m: float,

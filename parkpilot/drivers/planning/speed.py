@@ -28,14 +28,15 @@ class SpeedConfig:
     v_lot: float = 8.0 * KMH
     v_manoeuvre: float = 5.0 * KMH       # forward parts of the parking manoeuvre
     v_reverse: float = 5.0 * KMH
-    v_final: float = 0.45                # the straight into the slot
+    v_final: float = 0.6                 # the straight into the slot
     a_lat: float = 1.5                   # m/s^2
-    accel: float = 0.8                   # m/s^2
+    accel: float = 1.0                   # m/s^2
     decel: float = 1.0                   # m/s^2, to a cusp or the end
     decel_final: float = 0.5             # m/s^2, the last stop in the slot
-    steer_transition_m: float = 0.4      # travel allowed while the wheel swings across a curvature jump
-    steer_rate_fraction: float = 0.6     # of VehicleParams.max_wheel_rate usable for planning
-    steer_window_m: float = 1.5          # how far either side of a point a jump slows it
+    steer_transition_m: float = 0.5      # travel allowed while the wheel swings across a curvature jump
+    steer_rate_fraction: float = 0.8     # of VehicleParams.max_wheel_rate usable for planning
+    steer_window_m: float = 0.3          # how far either side of a point a jump slows it (the ramps to
+                                         # and from that speed come from the accel/decel passes)
     v_min: float = 0.25                  # floor for the curvature/steering limits (not for stops)
 
 
@@ -65,7 +66,16 @@ def speed_profile(path: Path, params: VehicleParams, config: SpeedConfig = Speed
     # Steering rate across curvature jumps.
     delta = np.arctan(params.wheelbase * path.curvature)
     rate = c.steer_rate_fraction * params.max_wheel_rate
-    jump = _window_range(s, delta, c.steer_window_m)
+    # A jump at a cusp is made standing still (the tracker pre-steers there), so only jumps within a
+    # piece between cusps count.
+    jump = np.zeros(n)
+    bounds = [0, *[int(k) for k in path.cusps], n - 1]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        # The cusp points themselves are stops (speed 0 whatever the limit): leave them out of both.
+        lo_ = a + 1 if a > 0 else a
+        hi_ = b + 1 if b == n - 1 else b
+        if hi_ > lo_:
+            jump[lo_:hi_] = _window_range(s[lo_:hi_], delta[lo_:hi_], c.steer_window_m)
     with np.errstate(divide="ignore"):
         v_steer = np.where(jump > 1e-3, c.steer_transition_m * rate / np.maximum(jump, 1e-9), np.inf)
     vmax = np.minimum(vmax, np.maximum(v_steer, c.v_min))

@@ -160,6 +160,10 @@ class ModelConfig:
     cameras: int = 4
     dropout: float = 0.1
     tca_heads: int = 4
+    # Training only: the share of samples whose past trajectory is hidden (zeros: the track of a car that
+    # stood still). With the past in view a behaviour-cloned planner can extrapolate its own motion and
+    # ignore the goal (the "copycat" shortcut): low open-loop error, no goal-seeking in closed loop.
+    past_dropout: float = 0.0
     # ablation switches
     use_tca: bool = True
     use_sca: bool = True
@@ -176,6 +180,8 @@ class ModelConfig:
     def __post_init__(self):
         _positive(self, "model", "width", "horizon", "ego_dim", "past_count", "cameras")
         _check(0.0 <= self.dropout < 1.0, "model.dropout", f"expected 0 <= dropout < 1, got {self.dropout}")
+        _check(0.0 <= self.past_dropout <= 1.0, "model.past_dropout",
+               f"expected 0 <= past_dropout <= 1, got {self.past_dropout}")
         _heads_divide(self.width, self.tca_heads, "model.tca_heads")
         _heads_divide(self.width, self.adapter.heads, "model.adapter.heads")
         _heads_divide(self.width, self.decoder.heads, "model.decoder.heads")

@@ -135,7 +135,11 @@ class ParkingTransformer(nn.Module):
 
     def _tokens(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
         ego_pose = batch["ego_pose"].float()
-        ego = self.ego_token(ego_features(batch["ego"].float(), batch["past"].float(), ego_pose, self.ego_scale))
+        past = batch["past"].float()
+        if self.training and self.cfg.past_dropout > 0.0:           # see ModelConfig.past_dropout
+            keep = torch.rand(past.shape[0], 1, 1, device=past.device) >= self.cfg.past_dropout
+            past = past * keep.to(past.dtype)
+        ego = self.ego_token(ego_features(batch["ego"].float(), past, ego_pose, self.ego_scale))
         goal = self.goal_token(goal_features(batch["goal"].float(), ego_pose))
         return ego, goal                                                   # (B,W) each
 
