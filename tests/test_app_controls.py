@@ -9,22 +9,10 @@ import pytest
 from parkpilot.app.session import DriveOptions, DriveSession
 from parkpilot.drivers.keyboard import KeyboardConfig, KeyboardDriver
 from parkpilot.episode import EpisodeConfig
-from parkpilot.types import EgoState, SensorBundle
 
-DT = 0.02
+from tests.test_keyboard_driver import DT, Clock
+
 LATCH = KeyboardConfig(steer_mode="latch")
-
-
-class Clock:
-    def __init__(self, drv):
-        self.drv, self.t = drv, 0.0
-
-    def step(self, v=0.0, n=1):
-        cmd = None
-        for _ in range(n):
-            self.t += DT
-            cmd = self.drv.act(EgoState(t=self.t, x=0.0, y=0.0, yaw=0.0, v=v), SensorBundle(t=self.t))
-        return cmd
 
 
 def tap(d, key, *mods):
