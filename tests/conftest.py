@@ -51,3 +51,16 @@ def tiny_checkpoint(learning_recordings, tmp_path_factory):
     ckpt = run / "last"
     assert (ckpt / "model.safetensors").exists()
     return ckpt
+
+
+def drive_and_save(options, ticks: int = 90):
+    """A DriveSession with these options, W held for `ticks` ticks, the episode saved; its SaveResult."""
+    from parkpilot.app.session import DriveSession
+    s = DriveSession(options)
+    s.key("w", True)
+    for _ in range(ticks):
+        s.tick()
+    r = s.save_and_next()
+    s.close(save=False)
+    assert r.saved
+    return r

@@ -17,7 +17,7 @@ from parkpilot.evaluation.outcome import JudgeConfig
 from parkpilot.recording import EpisodeReader
 from parkpilot.recording import codec
 from parkpilot.vehicle.codec import default_codec
-from tests.conftest import ROOT
+from tests.conftest import ROOT, drive_and_save
 
 TX = len(default_codec().profile.tx)           # command frames per tick (STEER, LONG, GEAR, HEARTBEAT)
 
@@ -52,15 +52,9 @@ def test_the_recording_holds_every_frame_of_its_ticks(can_drive):
 
 def test_a_keyboard_drive_over_can_records_its_frames(tmp_path):
     """`parkpilot drive --vehicle sim-can`: the app's recorder gets the frames through the same loop."""
-    from parkpilot.app.session import DriveOptions, DriveSession
-    s = DriveSession(DriveOptions(scene=str(ROOT / "scenes" / "compact.toml"), seed=4, out=str(tmp_path),
-                                  vehicle="sim-can", render_cameras=False))
-    s.key("w", True)
-    for _ in range(90):
-        s.tick()
-    r = s.save_and_next()
-    s.close(save=False)
-    assert r.saved
+    from parkpilot.app.session import DriveOptions
+    r = drive_and_save(DriveOptions(scene=str(ROOT / "scenes" / "compact.toml"), seed=4, out=str(tmp_path),
+                                    vehicle="sim-can", render_cameras=False))
     d = replay_can_log(r.path).to_dict()
     assert d["ticks"] == EpisodeReader(r.path).ticks and d["faults"] == []
     assert compare_tracks(recorded_track(r.path), d["track"])["max_diff_m"] == 0.0

@@ -11,11 +11,11 @@ from pathlib import Path
 import jsonschema
 import pytest
 
-from parkpilot.app.session import DriveOptions, DriveSession
+from parkpilot.app.session import DriveOptions
 from parkpilot.cli import main
 from parkpilot.recording import EpisodeReader
 from parkpilot.recording.synthetic import write_synthetic_episode
-from tests.conftest import ROOT
+from tests.conftest import ROOT, drive_and_save
 
 COMPACT = str(ROOT / "scenes" / "compact.toml")
 
@@ -69,13 +69,7 @@ def test_sim_can_recording_validates_against_its_schemas(tmp_path):
 
 
 def test_drive_recording_validates_against_its_schemas(tmp_path):
-    s = DriveSession(DriveOptions(scene=COMPACT, seed=4, out=str(tmp_path / "rec"), render_cameras=True))
-    s.key("w", True)
-    for _ in range(90):
-        s.tick()
-    r = s.save_and_next()
-    s.close(save=False)
-    assert r.saved
+    r = drive_and_save(DriveOptions(scene=COMPACT, seed=4, out=str(tmp_path / "rec"), render_cameras=True))
     nulls = validate_every_message(r.path)
     assert nulls["/estimation/ego_state"] > 0         # the pose before the first fix is null, and validates
 
