@@ -1,5 +1,6 @@
 # The README's two commands. Each target builds .venv on first use and reinstalls the project
-# whenever pyproject.toml changes, so a fresh clone needs nothing but python3 and pip.
+# whenever pyproject.toml or constraints.txt (the exact versions) changes, so a fresh clone needs
+# nothing but python3 and pip.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -9,17 +10,23 @@ export SDL_AUDIODRIVER ?= dummy
 export PYGAME_HIDE_SUPPORT_PROMPT := 1
 export MPLBACKEND := Agg
 
-.PHONY: demo test test-slow bench fuzz venv clean
+.PHONY: demo test test-slow bench fuzz policy venv clean
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --disable-pip-version-check -e '.[dev]'
+	$(PY) -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/parkpilot demo --out demo_out
+
+# From nothing to a checkpoint on this machine: collect, train, ship, evaluate, report (parkpilot/pipeline.py).
+# Run it again after a kill: finished stages are kept. POLICY_OUT/report.md is the result.
+POLICY_OUT ?= runs/policy
+policy: $(STAMP)
+	$(VENV)/bin/parkpilot pipeline --config configs/pipeline.toml --out $(POLICY_OUT)
 
 # First the safety package alone, with 100 % branch coverage enforced (fast; coverage data kept in .venv),
 # then the whole suite once, without coverage.

@@ -30,6 +30,7 @@ from parkpilot.evaluation.outcome import JudgeConfig, Outcome, judge, slot_error
 from parkpilot.types import VehicleParams
 
 if TYPE_CHECKING:
+    from parkpilot.backends import BackendConfig
     from parkpilot.drivers.policy import PolicyConfig
 
 RANGES = ("short", "long", "mixed")
@@ -61,6 +62,11 @@ class CollectConfig:
     end_still_s: float = 3.0             # policy: standing still this long (after moving) ends the episode
     vehicle: str = "sim"                 # sim | sim-can (the simulated car behind its CAN bus: sim/can_ecus.py)
     can_log: str = ""                    # sim-can: raw CAN frames beside each recording: asc | blf | log
+    # DART-style perturbed demonstrations (drivers/perturb.py): bursts of noise on the expert's commands,
+    # scaled by this SIGMA; 0 drives clean. The expert's plan is recorded either way (the expert_plan label).
+    perturb: float = 0.0
+    # Slot kinds a target may have (scene.SLOT_KINDS: regular, narrow, disabled, ev); empty: any slot.
+    target_kinds: tuple[str, ...] = ()
 
     def __post_init__(self):
         if self.range not in RANGES:
@@ -78,6 +84,15 @@ class CollectConfig:
                               f"{self.can_log!r}", field="can_log")
         if self.driver == "policy" and (self.policy is None or not self.policy.checkpoint):
             raise ConfigError("the policy driver needs a PolicyConfig with its checkpoint", field="policy")
+        if isinstance(self.perturb, bool) or not isinstance(self.perturb, (int, float)) \
+                or not (math.isfinite(self.perturb) and self.perturb >= 0):
+            raise ConfigError(f"SIGMA must be a finite number >= 0, got {self.perturb!r}", field="perturb")
+        from parkpilot.scene import SLOT_KINDS
+        bad = [k for k in self.target_kinds if k not in SLOT_KINDS]
+        if bad:
+            raise ConfigError(f"expected kinds among {', '.join(SLOT_KINDS)}, got {bad[0]!r}", field="target_kinds")
+        if self.perturb > 0 and self.driver != "expert":
+            raise ConfigError("perturbs the expert's demonstrations only", field="perturb")
 
 
 @dataclass
@@ -123,6 +138,10 @@ class EpisodeResult:
     ol_hausdorff_m: float | None = None
     ol_fourier: float | None = None
     latencies_ms: list | None = None     # every plan's latency (policy), for pooled percentiles
+    # Why the episode was not accepted ("" if it was): its outcome when it failed (collision, timeout,
+    # planning_failure, target_failure, ...), or which acceptance bound a success missed
+    # (position_error, heading_error, position_and_heading_error). See rejection_reason.
+    reject_reason: str = ""
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -142,9 +161,15 @@ def resolved_config(config: CollectConfig) -> dict:
     if config.driver == "expert":        # as before the policy driver existed (--resume compares it)
         for key in ("driver", "policy", "end_still_s"):
             collect.pop(key, None)
+    if not config.perturb:               # as before --perturb existed: older run folders still resume
+        collect.pop("perturb", None)
+    if not config.target_kinds:          # as before target kinds existed: older run folders still resume
+        collect.pop("target_kinds", None)
     out = {"collect": collect, "expert": to_dict(expert),
            "planner": to_dict(expert.planner or PlannerConfig(park=config.park)),
            "vehicle": VehicleParams().to_dict()}
+    if config.perturb:                   # the bursts' settings decide the episodes too
+        out["perturb"] = to_dict(perturb_config(config))
     if config.driver != "expert":
         from parkpilot.safety.supervisor import SupervisorConfig
         out["supervisor"] = to_dict(SupervisorConfig())
@@ -203,6 +228,11 @@ class EpisodeStack:
                          supervisor=self.supervisor, auto_engage=True)
 
 
+def perturb_config(config: CollectConfig):
+    from parkpilot.drivers.perturb import PerturbConfig
+    return PerturbConfig(sigma=float(config.perturb))
+
+
 def episode_stack(config: CollectConfig, scene, episode, params: VehicleParams, cameras) -> EpisodeStack:
     """The stack `config` drives `episode` with (`cameras`: the car's calibrations, for the policy)."""
     from parkpilot.estimation import Ekf
@@ -213,8 +243,12 @@ def episode_stack(config: CollectConfig, scene, episode, params: VehicleParams, 
                                               config.policy)
         return EpisodeStack(Ekf(params), policy, Supervisor(params=params), policy=policy)
     from parkpilot.drivers.expert import ExpertConfig, ExpertDriver
+    from parkpilot.drivers.perturb import PerturbedExpert
     expert = ExpertDriver.for_episode(scene, episode, params, ExpertConfig(park=config.park))
-    return EpisodeStack(Ekf(params), expert, Supervisor(params=params), expert=expert)
+    # The loop drives the wrapper: it records the expert's timed plan every tick and, with --perturb,
+    # adds its bursts to the commands (drivers/perturb.py); `expert` stays the planner itself.
+    driver = PerturbedExpert(expert, episode.seed, perturb_config(config), params)
+    return EpisodeStack(Ekf(params), driver, Supervisor(params=params), expert=expert)
 
 
 def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
@@ -228,7 +262,8 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
     seed = config.seed + index
     cls = distance_class(config, index)
     params = VehicleParams()
-    episode = sample_episode(scene, seed, EpisodeConfig(distance_class=cls), params)
+    episode = sample_episode(scene, seed, EpisodeConfig(distance_class=cls,
+                                                        target_kinds=tuple(config.target_kinds) or None), params)
     can_log = None
     if config.vehicle == "sim-can":      # the same simulated car, seen through its CAN bus (CanVehicle)
         from parkpilot.sim_can import SimCanVehicle
@@ -250,6 +285,9 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
         from parkpilot.recording import EpisodeWriter
         from parkpilot.recording.metadata import sim_episode_metadata
         extra = {"park": config.park}
+        if config.perturb:                # process replay rebuilds the same bursts from it
+            from parkpilot.config import to_dict
+            extra["perturb"] = to_dict(perturb_config(config))
         if policy is not None:
             from parkpilot.config import to_dict
             extra["policy"] = to_dict(config.policy)
@@ -351,6 +389,9 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
             "events": [f"{t:.2f}: {e}" for t, e in expert.events][:50] if expert is not None else [],
             "plan": plan.info if plan is not None else None, "driver": auto.name,
             "supervisor": {"events": kinds, "first_events": sup_events, "engaged_s": round(engaged_s, 2)}}
+    if config.perturb and expert is not None:
+        info["perturbation"] = {"sigma": config.perturb, "bursts": auto.bursts,
+                                "perturbed_ticks": auto.perturbed_ticks}
     figures: dict = {}
     if policy is not None:
         from parkpilot.evaluation.closed_loop import open_loop_metrics
@@ -382,7 +423,8 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
         planner_p99_ms=figures.get("planner_p99_ms"), mpc_p99_ms=figures.get("mpc_p99_ms"),
         ticks_waited=figures.get("ticks_waited", 0), ol_l2_m=figures.get("ol_l2_m"),
         ol_hausdorff_m=figures.get("ol_hausdorff_m"), ol_fourier=figures.get("ol_fourier"),
-        latencies_ms=[round(x * 1e3, 3) for x in policy.stats.latencies_s] if policy is not None else None)
+        latencies_ms=[round(x * 1e3, 3) for x in policy.stats.latencies_s] if policy is not None else None,
+        reject_reason=rejection_reason(outcome, success, accepted, float(pos), float(yaw), jcfg))
 
 
 def _job(args) -> EpisodeResult:
@@ -392,8 +434,8 @@ def _job(args) -> EpisodeResult:
 
 # --- many episodes -------------------------------------------------------------------------------------
 
-def collect(config: CollectConfig, progress: bool = True, *, log: bool = False, resume: bool = False
-            ) -> tuple[list[EpisodeResult], float]:
+def collect(config: CollectConfig, progress: bool = True, *, log: bool = False, resume: bool = False,
+            backend: BackendConfig | None = None) -> tuple[list[EpisodeResult], float]:
     """Run all episodes (in `workers` spawned processes when > 1); returns results in index order and
     the wall time.
 
@@ -401,7 +443,8 @@ def collect(config: CollectConfig, progress: bool = True, *, log: bool = False, 
     as each episode finishes, so a killed run leaves a consistent record of what it finished.
     resume: continue such a run in the same folder: the logged episodes are kept (a recording that was
     finished but not yet logged is read back), the others run again; the resolved configuration
-    must match the one the folder was started with."""
+    must match the one the folder was started with.
+    backend: where the episodes run (parkpilot/backends.py: local processes, the default, or Ray)."""
     from parkpilot.scene import load_scene
     scene = load_scene(config.scene)          # validate up front: a bad file is one clear error
     out = Path(config.out)
@@ -429,7 +472,7 @@ def collect(config: CollectConfig, progress: bool = True, *, log: bool = False, 
         run_log.start(resumed=resume)
     todo = [(config, i) for i in range(config.episodes) if i not in done]
     on_result = None if run_log is None else (lambda k, r: run_log.add(r))
-    results, wall = run_jobs(todo, config.workers, progress, on_result=on_result)
+    results, wall = run_jobs(todo, config.workers, progress, on_result=on_result, backend=backend)
     all_results = sorted(list(done.values()) + results, key=lambda r: r.index)
     if run_log is not None:
         run_log.finish(wall)
@@ -523,6 +566,21 @@ def _first_difference(a, b, path: str = "") -> str:
     return f"{path}: was {a!r}, now {b!r}"
 
 
+def rejection_reason(outcome: str, success: bool, accepted: bool, position_error_m: float,
+                     heading_error_deg: float, judge: JudgeConfig) -> str:
+    """Why an episode was not kept by default ("" if accepted): a failed episode's outcome, or the
+    acceptance bound (judge.accept_position_m / accept_heading_deg) a successful one missed."""
+    if accepted:
+        return ""
+    if not success:
+        return outcome or "unknown"
+    pos = position_error_m > judge.accept_position_m
+    yaw = heading_error_deg > judge.accept_heading_deg
+    if pos and yaw:
+        return "position_and_heading_error"
+    return "position_error" if pos else ("heading_error" if yaw else "not_accepted")
+
+
 def result_from_recording(path: Path, config: CollectConfig, index: int) -> EpisodeResult:
     """The result of an episode whose recording was finished but not logged (the run was killed in
     between), from the recording's own outcome record."""
@@ -542,7 +600,10 @@ def result_from_recording(path: Path, config: CollectConfig, index: int) -> Epis
         heading_error_deg=float(o.get("heading_error_deg") or 0.0), sim_s=float(o.get("t") or 0.0),
         wall_s=0.0, ticks=reader.ticks, frames=frames, bytes=path.stat().st_size, file=str(path), kept=True,
         target=f"{target.get('row', '')}{target.get('index', '')}", detail=str(o.get("detail", "")),
-        collision=o.get("collision"), replans=int(o.get("replans") or 0))
+        collision=o.get("collision"), replans=int(o.get("replans") or 0),
+        reject_reason=rejection_reason(str(o.get("outcome", "")), bool(o.get("success")), bool(o.get("accepted")),
+                                       float(o.get("position_error_m") or 0.0),
+                                       float(o.get("heading_error_deg") or 0.0), config.judge))
 
 
 class RunLog:
@@ -581,11 +642,12 @@ class RunLog:
 
 
 def run_jobs(jobs: list[tuple[CollectConfig, int]], workers: int, progress: bool = True, *,
-             on_result: Callable[[int, EpisodeResult], None] | None = None
-             ) -> tuple[list[EpisodeResult], float]:
-    """Run (config, episode index) jobs, in `workers` spawned processes when > 1; returns the results in
-    the order of `jobs` and the wall time. `on_result(k, result)` is called in this process as each job
-    finishes. Worker processes die with this one (see _worker_init)."""
+             on_result: Callable[[int, EpisodeResult], None] | None = None,
+             backend: BackendConfig | None = None) -> tuple[list[EpisodeResult], float]:
+    """Run (config, episode index) jobs, in `workers` spawned processes when > 1, or as Ray tasks with
+    `backend` BackendConfig(kind="ray") (parkpilot/backends.py); returns the results in the order of
+    `jobs` and the wall time. `on_result(k, result)` is called in this process as each job finishes.
+    Worker processes die with this one (see _worker_init)."""
     t0 = time.perf_counter()
     done: dict[int, EpisodeResult] = {}
     bar = progress_bar(len(jobs), progress, unit="ep", desc="collect")
@@ -597,7 +659,10 @@ def run_jobs(jobs: list[tuple[CollectConfig, int]], workers: int, progress: bool
         _tick_bar(bar, list(done.values()))
 
     try:
-        if workers <= 1 or len(jobs) <= 1:
+        if backend is not None and backend.kind == "ray":
+            from parkpilot.backends import run_ray
+            run_ray(jobs, workers, backend, finished)
+        elif workers <= 1 or len(jobs) <= 1:
             for k, job in enumerate(jobs):
                 finished(k, _job(job))
         else:
@@ -727,7 +792,15 @@ def summarize(results: list[EpisodeResult], wall_s: float, workers: int = 1) -> 
                              "mean_time_s": round(sum(r.sim_s for r in rs) / len(rs), 2),
                              "mean_still_s": round(sum(r.still_s for r in rs) / len(rs), 2)}
     summary["by_range"] = by_range
-    failures = [{"seed": r.seed, "range": r.range, "outcome": r.outcome, "target": r.target,
+    reasons: dict[str, int] = {}
+    for r in results:
+        if not r.accepted:
+            # (a log written before reasons existed: the outcome, or "accuracy" for a success)
+            why = r.reject_reason or (r.outcome if not r.success else "accuracy")
+            reasons[why] = reasons.get(why, 0) + 1
+    summary["rejections"] = dict(sorted(reasons.items(), key=lambda kv: (-kv[1], kv[0])))
+    failures = [{"seed": r.seed, "range": r.range, "outcome": r.outcome, "reason": r.reject_reason,
+                 "target": r.target,
                  "position_error_m": round(r.position_error_m, 3), "heading_error_deg": round(r.heading_error_deg, 2),
                  "detail": r.detail[:160]} for r in results if not r.accepted]
     summary["not_accepted"] = failures[:50]

@@ -13,7 +13,9 @@ every side:
    into a slot (its painted entry); a slot is entered from its aisle, not driven over.
 3. Every slot holds the car (width with margins, length without) and can be entered from its aisle: the
    footprint driven straight along the slot's axis from the aisle's centre-line to the slot centre
-   touches no pillar, island, wall or other slot.
+   touches no pillar, island, wall or other slot. A parallel slot is entered from its long side, so
+   there the footprint, aligned with the slot, is moved sideways from the centre-line into it (the
+   manoeuvre that really puts it there needs the turning circle, like every swing into a slot).
 4. Every entrance's road reaches at least a car length outside the lot, so a car can arrive from outside.
 
 With every edge drivable, a slot whose aisle is connected to an entrance (checked in scene.py) is
@@ -166,13 +168,16 @@ class _Checker:
             loc = g.slot_access(s)
             if loc is None:                       # scene.py reports this one
                 continue
-            axis = np.array([math.cos(s.yaw), math.sin(s.yaw)])
+            info = self.scene.info(s)
+            side = info.layout == "parallel"
+            yaw = info.entry_yaw if side else s.yaw
+            axis = np.array([math.cos(yaw), math.sin(yaw)])
             centre = np.array([s.x, s.y])
             t = float(np.dot(centre - np.array([loc.x, loc.y]), axis))
             start = centre - max(t, 0.0) * axis
             # (the parked car itself lies inside its slot: the size check above and scene.py's)
             line = LineString([start, centre]) if t > _EPS else LineString([centre - 1e-3 * axis, centre])
-            corridor = line.buffer(self.half, cap_style="flat")
+            corridor = line.buffer(0.5 * self.v.length + MARGIN_M if side else self.half, cap_style="flat")
             hit = self._first_obstacle(corridor, line, skip_slot=s.id)
             if hit is not None:
                 label, obstacle = hit

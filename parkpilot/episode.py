@@ -37,8 +37,17 @@ class EpisodeConfig:
     yaw_sigma_deg: float = 3.0
     start_margin_m: float = 0.3          # clearance of the start footprint from everything
     target_slot: int | None = None       # force a target (tests, reproductions)
+    # Slot kinds (scene.SLOT_KINDS) a target may have; None: any slot. A filter changes which slots
+    # the seed draws from, so it is part of what a seed reproduces.
+    target_kinds: tuple[str, ...] | None = None
 
     def __post_init__(self):
+        if self.target_kinds is not None:
+            from parkpilot.scene import SLOT_KINDS
+            bad = [k for k in self.target_kinds if k not in SLOT_KINDS]
+            if bad or not self.target_kinds:
+                raise ConfigError(f"expected one or more of {', '.join(SLOT_KINDS)}, got "
+                                  f"{bad[0] if bad else 'none'!r}", field="target_kinds")
         if not 0.0 <= self.occupancy <= 1.0:
             raise ConfigError(f"must be in [0, 1], got {self.occupancy}", field="occupancy")
         if self.distance_class not in DISTANCE_CLASSES:
@@ -99,6 +108,13 @@ def sample_episode(scene: Scene, seed: int, config: EpisodeConfig = EpisodeConfi
             raise ConfigError(f"slot {config.target_slot} does not exist (scene has {n})", field="target_slot")
         target = scene.slots[config.target_slot]
         rng.integers(n)                          # keep the stream aligned with the unforced case
+    elif config.target_kinds is not None:
+        eligible = [s for s in scene.slots if scene.info(s).kind in config.target_kinds]
+        if not eligible:
+            have = sorted({scene.info(s).kind for s in scene.slots})
+            raise ConfigError(f"scene {scene.name!r} has no slot of kind {', '.join(config.target_kinds)} "
+                              f"(it has {', '.join(have)})", field="target_kinds")
+        target = eligible[int(rng.integers(len(eligible)))]
     else:
         target = scene.slots[int(rng.integers(n))]
     others = [s.id for s in scene.slots if s.id != target.id]
@@ -131,6 +147,8 @@ def route_distance(scene: Scene, loc: Location, target: Slot) -> tuple[float, fl
     g = scene.graph
     access = g.slot_access(target)
     tail = math.hypot(target.x - access.x, target.y - access.y)
+    if g.one_way:
+        return _route_distance_one_way(scene, loc, access, target, tail)
     if {loc.u, loc.v} == {access.u, access.v}:
         s_a = access.s if (loc.u, loc.v) == (access.u, access.v) else g.g.edges[loc.u, loc.v]["length"] - access.s
         return abs(s_a - loc.s) + tail, loc.yaw if s_a >= loc.s else wrap_angle(loc.yaw + math.pi)
@@ -138,8 +156,13 @@ def route_distance(scene: Scene, loc: Location, target: Slot) -> tuple[float, fl
     length = g.g.edges[loc.u, loc.v]["length"]
     via_u = loc.s + field_.get(loc.u, math.inf)
     via_v = (length - loc.s) + field_.get(loc.v, math.inf)
-    # At a dead end the way on is back along this edge: a start there (s = length at a dead-end v)
-    # ties, and must face away from the dead end, along the route that exists (a car can't U-turn).
+    return _facing(g, loc, via_u, via_v, tail)
+
+
+def _facing(g, loc: Location, via_u: float, via_v: float, tail: float) -> tuple[float, float]:
+    """The shorter way on and the heading that faces it. At a dead end the way on is back along this
+    edge: a start there (s = length at a dead-end v) ties, and must face away from the dead end, along
+    the route that exists (a car can't U-turn)."""
     if g.g.degree(loc.v) == 1:
         via_v = math.inf
     if g.g.degree(loc.u) == 1:
@@ -149,7 +172,29 @@ def route_distance(scene: Scene, loc: Location, target: Slot) -> tuple[float, fl
     return via_u + tail, wrap_angle(loc.yaw + math.pi)
 
 
-_FIELDS: dict[tuple[str, int], dict[int, float]] = {}
+def _route_distance_one_way(scene: Scene, loc: Location, access: Location, target: Slot, tail: float
+                            ) -> tuple[float, float]:
+    """route_distance on a graph with one-way edges: a start faces a way it may drive, and the distance is
+    the directed one (the long way round where the short way is against a one-way)."""
+    g = scene.graph
+    length = g.g.edges[loc.u, loc.v]["length"]
+    fwd_ok, back_ok = g.allowed(loc.u, loc.v), g.allowed(loc.v, loc.u)
+    if {loc.u, loc.v} == {access.u, access.v}:
+        s_a = access.s if (loc.u, loc.v) == (access.u, access.v) else length - access.s
+        if s_a >= loc.s and fwd_ok:
+            return s_a - loc.s + tail, loc.yaw
+        if s_a < loc.s and back_ok:
+            return loc.s - s_a + tail, wrap_angle(loc.yaw + math.pi)
+    key = (scene.sha256, target.id, "to")
+    if key not in _FIELDS:
+        _FIELDS[key] = g.distance_to(access)
+    field_ = _FIELDS[key]
+    via_v = (length - loc.s) + field_.get(loc.v, math.inf) if fwd_ok else math.inf
+    via_u = loc.s + field_.get(loc.u, math.inf) if back_ok else math.inf
+    return _facing(g, loc, via_u, via_v, tail)
+
+
+_FIELDS: dict[tuple, dict[int, float]] = {}
 
 
 def _distance_field(scene: Scene, target: Slot) -> dict[int, float]:

@@ -38,3 +38,8 @@ class CheckpointError(ParkpilotError):
 class DatasetError(ParkpilotError):
     """Recordings cannot be turned into training samples (no EKF estimate, no cameras, a label source
     the file does not have), or a dataset cache is unusable."""
+
+
+class BackendError(ParkpilotError):
+    """Where episodes run cannot run them: Ray is not installed, its cluster cannot be reached, or an
+    episode's workers were lost more often than its retries allow."""

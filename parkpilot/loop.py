@@ -57,6 +57,10 @@ class PlanStatus:
     plan_t: float | None                 # time of the observation the plan was made from; None: no plan
     points: np.ndarray | None = None     # (N, 2) the plan in the CURRENT ego frame (emergency sweep)
     mpc_status: str = MpcStatus.OK
+    # the expert's plan as a timed trajectory plus this tick's perturbation (types.ExpertPlan; recorded on
+    # /planning/expert_plan for the dataset's `expert_plan` labels; drivers/perturb.py); the supervisor
+    # does not read it
+    expert_plan: Any = None
 
 
 def mpc_status_of(last_status: str) -> str:
@@ -206,6 +210,8 @@ class DriveLoop:
                 kwargs["events"] = events
             if plan is not None and plan.points is not None:
                 kwargs["plan"] = plan            # for Foxglove's 3D view (/planning/trajectory)
+            if plan is not None and plan.expert_plan is not None:
+                kwargs["expert_plan"] = plan.expert_plan
             frames = getattr(self.vehicle, "tick_frames", None)    # a CAN car: this tick's raw frames
             if frames is not None:
                 kwargs["can_frames"] = frames()

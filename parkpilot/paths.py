@@ -18,6 +18,14 @@ from pathlib import Path
 from parkpilot.errors import ConfigError, ParkpilotError
 
 NAME_PATTERN = re.compile(r"[A-Za-z0-9._-]+")
+# the checkpoint that ships with the repository (learning/ship.py): what eval and drive use without --model
+SHIPPED_MODEL = Path(__file__).resolve().parents[1] / "models" / "parkpilot-cpu"
+
+
+def shipped_model() -> str | None:
+    """The shipped checkpoint folder, or None when this checkout has none."""
+    return str(SHIPPED_MODEL) if (SHIPPED_MODEL / "provenance.json").is_file() else None
+
 MAX_NAME_LENGTH = 100
 
 

@@ -165,7 +165,12 @@ def _episode_stack(reader: EpisodeReader, model) -> _Stack:
         cameras = [CameraCalibration.from_dict(c) for c in meta.cameras]
     except TypeError as exc:
         raise _bad(src, "cameras", f"not a camera calibration ({exc})") from None
-    config = CollectConfig(driver=meta.driver, park=park, policy=policy)
+    # a perturbed demonstration (collect --perturb): the same seeded bursts again
+    sigma = (meta.extra.get("perturb") or {}).get("sigma", 0.0) if isinstance(meta.extra.get("perturb"), dict) else 0.0
+    try:
+        config = CollectConfig(driver=meta.driver, park=park, policy=policy, perturb=sigma)
+    except ConfigError as exc:
+        raise _bad(src, "extra.perturb", exc.message) from None
     try:
         stack = episode_stack(config, setup.scene, setup.episode, setup.params, cameras)
     except ConfigError as exc:

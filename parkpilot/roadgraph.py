@@ -1,6 +1,11 @@
 """The drivable graph: road and aisle centre-lines, noded where they meet, as a weighted networkx graph.
 
 Used to validate reachability, measure driving distances for episode sampling, and route the expert.
+
+One-way centre-lines (`one_way = true` in the scene) make their edges directed, from the line's first
+point towards its last. The undirected graph `g` keeps every edge (for geometry, reachability and the
+drivability check); `dg` is the directed graph routes are searched on. A scene without one-way lines has
+`one_way` False and every query takes the undirected code path it always took.
 """
 from __future__ import annotations
 
@@ -38,11 +43,24 @@ class RoadGraph:
         self.nodes = nodes
         self.entrances = entrances
         self._components = {n: i for i, comp in enumerate(nx.connected_components(graph)) for n in comp}
+        self.one_way = any(d.get("one_way") for _, _, d in graph.edges(data=True))
+        self.dg = nx.DiGraph()
+        for u, v, d in graph.edges(data=True):
+            for a, b in ((u, v), (v, u)):
+                if self.allowed(a, b):
+                    self.dg.add_edge(a, b, length=d["length"])
+        self.side_entries: dict[Slot, float] = {}      # parallel slots: heading from the aisle into them
+
+    def allowed(self, a: int, b: int) -> bool:
+        """May a car drive along edge (a, b) from a to b?"""
+        d = self.g.edges[a, b]
+        return not d.get("one_way") or d["start"] == a
 
     # --- construction -------------------------------------------------------------------------------
     @staticmethod
     def from_scene(scene) -> "RoadGraph":
         items = [(p.name, p.kind, p.width, LineString(p.points)) for p in (*scene.roads, *scene.aisles)]
+        one_way = {(p.kind, p.name) for p in (*scene.roads, *scene.aisles) if getattr(p, "one_way", False)}
         items = _snap_endpoints(items)
         graph = nx.Graph()
         keys: dict[tuple[int, int], int] = {}
@@ -79,8 +97,13 @@ class RoadGraph:
                     continue
                 graph.add_edge(u, v, length=piece.length, coords=coords, start=u, kind=kind, name=name,
                                width=width)
+                if (kind, name) in one_way:      # pieces keep the line's direction: coords run u -> v
+                    graph.edges[u, v]["one_way"] = True
         nodes = {idx: (k[0] / 100.0, k[1] / 100.0) for k, idx in keys.items()}
         rg = RoadGraph(graph, nodes, [])
+        for slot, info in zip(scene.slots, getattr(scene, "slot_info", ())):
+            if info.layout == "parallel":
+                rg.side_entries[slot] = info.entry_yaw
         for e in scene.entrances:
             loc = rg.locate(e.position, kinds=("road",))
             if loc is not None:
@@ -143,7 +166,12 @@ class RoadGraph:
         return Location(u, v, s, pt.x, pt.y, math.atan2(b.y - a.y, b.x - a.x), d["kind"], d["name"])
 
     def slot_access(self, slot: Slot) -> Location | None:
-        """Point on an aisle centre-line in front of the slot's entry edge."""
+        """Point on an aisle centre-line in front of the slot's entry edge (a parallel slot's entry is its
+        long side, and it may lie along a road through the lot as well as an aisle)."""
+        side = self.side_entries.get(slot)
+        if side is not None:
+            entry = (slot.x - 0.5 * slot.width * math.cos(side), slot.y - 0.5 * slot.width * math.sin(side))
+            return self.locate(entry, kinds=("aisle", "road"), max_dist=SLOT_ACCESS_TOL)
         entry = (slot.x - 0.5 * slot.length * math.cos(slot.yaw),
                  slot.y - 0.5 * slot.length * math.sin(slot.yaw))
         return self.locate(entry, kinds=("aisle",), max_dist=SLOT_ACCESS_TOL)
@@ -155,6 +183,24 @@ class RoadGraph:
         comp = self._components.get(loc.u)
         return any(self._components.get(e.u) == comp for e in self.entrances)
 
+    def reachable_with_the_flow(self, slot: Slot) -> bool:
+        """Can a car from an entrance reach the slot's access point without driving against a one-way
+        edge? (Always as `reachable_from_entrance` on a graph without one-way edges.)"""
+        loc = self.slot_access(slot)
+        if loc is None:
+            return False
+        if not self.one_way:
+            return self.reachable_from_entrance(slot)
+        if not hasattr(self, "_from_entrances"):
+            seen: set[int] = set()
+            for e in self.entrances:
+                for a, b in ((e.u, e.v), (e.v, e.u)):
+                    if self.allowed(a, b):
+                        seen |= nx.descendants(self.dg, b) | {b}
+            self._from_entrances = seen
+        return (loc.u in self._from_entrances and self.allowed(loc.u, loc.v)) or \
+            (loc.v in self._from_entrances and self.allowed(loc.v, loc.u))
+
     def distance_field(self, loc: Location) -> dict[int, float]:
         """Driving distance along the graph from `loc` to every node."""
         length = self.g.edges[loc.u, loc.v]["length"]
@@ -165,9 +211,24 @@ class RoadGraph:
             out[n] = min(loc.s + du.get(n, math.inf), (length - loc.s) + dv.get(n, math.inf))
         return out
 
+    def distance_to(self, loc: Location) -> dict[int, float]:
+        """Driving distance from every node to `loc`, respecting one-way edges."""
+        rev = self.dg.reverse(copy=False)
+        length = self.g.edges[loc.u, loc.v]["length"]
+        out: dict[int, float] = {}
+        for node, tail, ok in ((loc.u, loc.s, self.allowed(loc.u, loc.v)),
+                               (loc.v, length - loc.s, self.allowed(loc.v, loc.u))):
+            if not ok:
+                continue
+            for n, dist in nx.single_source_dijkstra_path_length(rev, node, weight="length").items():
+                out[n] = min(out.get(n, math.inf), dist + tail)
+        return out
+
     def route(self, a: Location, b: Location) -> tuple[np.ndarray, float]:
-        """Shortest polyline along the graph from a to b, and its length."""
+        """Shortest polyline along the graph from a to b, and its length (never against a one-way)."""
         best: tuple[float, list] | None = None
+        if self.one_way:
+            return self._route_directed(a, b)
         if {a.u, a.v} == {b.u, b.v}:
             sb = b.s if (a.u, a.v) == (b.u, b.v) else self.g.edges[a.u, a.v]["length"] - b.s
             best = (abs(sb - a.s), [("direct", sb)])
@@ -185,6 +246,38 @@ class RoadGraph:
         if plan[0][0] == "direct":
             return np.asarray(substring(line_a, a.s, plan[0][1]).coords), total
         _, na, path, nb = plan[0]
+        parts = [np.asarray(substring(line_a, a.s, 0.0 if na == a.u else la).coords)]
+        for n0, n1 in zip(path[:-1], path[1:]):
+            parts.append(self.edge_coords(n0, n1))
+        line_b = LineString(self.edge_coords(b.u, b.v))
+        parts.append(np.asarray(substring(line_b, 0.0 if nb == b.u else lb, b.s).coords))
+        pts = np.vstack([p for p in parts if len(p)])
+        keep = np.ones(len(pts), dtype=bool)
+        keep[1:] = np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-3
+        return pts[keep], total
+
+    def _route_directed(self, a: Location, b: Location) -> tuple[np.ndarray, float]:
+        best: tuple[float, tuple] | None = None
+        la = self.g.edges[a.u, a.v]["length"]
+        lb = self.g.edges[b.u, b.v]["length"]
+        if {a.u, a.v} == {b.u, b.v}:
+            sb = b.s if (a.u, a.v) == (b.u, b.v) else la - b.s
+            if self.allowed(*((a.u, a.v) if sb >= a.s else (a.v, a.u))):
+                best = (abs(sb - a.s), ("direct", sb))
+        for na, ca, ok_a in ((a.u, a.s, self.allowed(a.v, a.u)), (a.v, la - a.s, self.allowed(a.u, a.v))):
+            if not ok_a:
+                continue
+            dist, paths = nx.single_source_dijkstra(self.dg, na, weight="length")
+            for nb, cb, ok_b in ((b.u, b.s, self.allowed(b.u, b.v)), (b.v, lb - b.s, self.allowed(b.v, b.u))):
+                if ok_b and nb in dist and (best is None or ca + dist[nb] + cb < best[0]):
+                    best = (ca + dist[nb] + cb, ("path", na, paths[nb], nb))
+        if best is None:
+            raise ValueError("no route between the two locations")
+        total, plan = best
+        line_a = LineString(self.edge_coords(a.u, a.v))
+        if plan[0] == "direct":
+            return np.asarray(substring(line_a, a.s, plan[1]).coords), total
+        _, na, path, nb = plan
         parts = [np.asarray(substring(line_a, a.s, 0.0 if na == a.u else la).coords)]
         for n0, n1 in zip(path[:-1], path[1:]):
             parts.append(self.edge_coords(n0, n1))

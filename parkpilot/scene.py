@@ -1,8 +1,16 @@
 """Scene files: a parking lot and the roads around it, as data (TOML), validated on load.
 
-A scene has a lot (boundary walls, rows of perpendicular slots, aisles, pillars, islands, entrances)
-and roads (centre-lines with widths) that connect to the entrances. Road and aisle centre-lines form the
-drivable graph (see roadgraph.py). Every error names the file, the field and what was expected.
+A scene has a lot (boundary walls, rows of slots, aisles, pillars, islands, entrances) and roads
+(centre-lines with widths) that connect to the entrances. Road and aisle centre-lines form the drivable
+graph (see roadgraph.py); a `one_way` centre-line is driven only in the order of its points. Every error
+names the file, the field and what was expected.
+
+A row is perpendicular (`angle_deg = 90`, the default: every slot's axis along `heading_deg`), angled
+(30..89 deg: the slot axis leans from `heading_deg` towards `along_deg`, so a car arriving along
+`along_deg` turns in nose-first by `angle_deg`), or parallel (`angle_deg = 0`: the long side on the
+aisle; a car arriving along `along_deg` passes the slot and reverses in, so the slot's nose-in heading
+points against `along_deg`). Perpendicular rows are built exactly as before angles existed, so scenes
+written before then load to the same slots.
 """
 from __future__ import annotations
 
@@ -20,7 +28,7 @@ import shapely
 from shapely.geometry import LineString, MultiLineString, Point, Polygon
 
 from parkpilot.errors import SceneError
-from parkpilot.geometry import rect_corners
+from parkpilot.geometry import rect_corners, wrap_angle
 from parkpilot.paths import check_name
 from parkpilot.types import Slot
 
@@ -41,6 +49,9 @@ HEIGHT_M = (0.01, 50.0)               # walls, pillars, islands
 SIZE_M = (0.05, 100.0)                # pillar sides
 MARKING_WIDTH_M = (0.01, 1.0)
 ANGLE_DEG = (-720.0, 720.0)
+SLOT_ANGLE_DEG = (30.0, 90.0)         # an angled row's slot angle to the aisle (0: parallel)
+SLOT_KINDS = ("regular", "narrow", "disabled", "ev")
+PARK_MODES = ("reverse", "forward", "either")   # a row's parking direction for the expert
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 DEFAULT_SCENE = SCENES_DIR / "default.toml"
 
@@ -55,6 +66,39 @@ class Row:
     slot_width: float
     slot_length: float
     markings: str
+    angle: float = math.pi / 2        # rad, slot axis to the aisle: pi/2 perpendicular, 0 parallel
+    stall: float | None = None        # distance between slot centres along the row (None: slot_width)
+    kinds: tuple[str, ...] = ()       # per slot (empty: all "regular")
+    park: str | None = None           # how the expert parks here (None: its own setting)
+
+    @property
+    def layout(self) -> str:
+        if self.angle == 0.0:
+            return "parallel"
+        return "perpendicular" if self.angle == math.pi / 2 else "angled"
+
+    @property
+    def axis(self) -> float:
+        """Nose-in heading of the row's slots (see the module docstring)."""
+        if self.layout == "perpendicular":
+            return self.heading
+        turn = math.copysign(1.0, math.sin(self.along - self.heading))     # towards `along`
+        if self.layout == "parallel":
+            return self.along + math.pi
+        return self.heading + turn * (math.pi / 2 - self.angle)
+
+
+@dataclass(frozen=True)
+class SlotInfo:
+    """What a Slot (types.py, stored in recordings) does not carry: its label, kind and layout, the
+    heading from its aisle into it (its axis, except for parallel slots, entered from the long side) and
+    the row's parking direction for the expert."""
+
+    label: str
+    kind: str
+    layout: str
+    entry_yaw: float
+    park: str | None = None
 
 
 @dataclass(frozen=True)
@@ -63,6 +107,7 @@ class Polyline:
     points: np.ndarray                # (N, 2)
     width: float
     kind: str                         # "road" | "aisle"
+    one_way: bool = False             # driven only from points[0] towards points[-1]
 
     @cached_property
     def line(self) -> LineString:
@@ -117,6 +162,7 @@ class Scene:
     description: str = ""
     marking_width: float = 0.12
     extras: dict[str, Any] = field(default_factory=dict)
+    slot_info: tuple[SlotInfo, ...] = ()   # one per slot (empty for scenes built by hand: defaults)
 
     @property
     def sha256(self) -> str:
@@ -138,6 +184,25 @@ class Scene:
 
     def slot(self, slot_id: int) -> Slot:
         return self.slots[slot_id]
+
+    def info(self, slot: Slot) -> SlotInfo:
+        """Label, kind, layout and entry of a slot of this scene."""
+        if self.slot_info and 0 <= slot.id < len(self.slot_info):
+            return self.slot_info[slot.id]
+        return SlotInfo(f"{slot.row}{slot.index}", "regular", "perpendicular", slot.yaw)
+
+    def marking_lines(self, slot: Slot) -> list[np.ndarray]:
+        """Painted edges of a slot, each (2, 2): every side but the one it is entered from (the aisle
+        side: an angled slot's short end, a parallel slot's long side)."""
+        c = slot.corners()                  # front-left, rear-left, rear-right, front-right
+        edges = [c[[1, 0]], c[[0, 3]], c[[3, 2]], c[[2, 1]]]
+        yaw = self.info(slot).entry_yaw
+        d = np.array([math.cos(yaw), math.sin(yaw)])
+        open_side = int(np.argmin([float(np.dot(e.mean(0), d)) for e in edges]))
+        return [e for i, e in enumerate(edges) if i != open_side]
+
+    def slot_by_label(self, label: str) -> Slot | None:
+        return next((s for s in self.slots if self.info(s).label == label), None)
 
     def wall_lines(self) -> list[np.ndarray]:
         """Lot boundary with the entrance gaps cut out, as polylines (each (N, 2))."""
@@ -174,7 +239,17 @@ class Scene:
             "aisle_length_m": round(sum(a.line.length for a in self.aisles), 2),
             "lot_area_m2": round(self.lot_polygon.area, 2),
             "reachable_slots": len(self.slots),
+            "layouts": _counts(self.info(s).layout for s in self.slots),
+            "kinds": _counts(self.info(s).kind for s in self.slots),
+            "one_way_lanes": sum(p.one_way for p in (*self.aisles, *self.roads)),
         }
+
+
+def _counts(items) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for k in items:
+        out[k] = out.get(k, 0) + 1
+    return dict(sorted(out.items()))
 
 
 def _lines_of(geom) -> list[np.ndarray]:
@@ -236,6 +311,19 @@ class _Reader:
             raise SceneError(f"must be positive, got {v}", source=self.source, field=self._f(key))
         if maximum is not None and v > maximum:
             raise SceneError(f"at most {maximum}, got {v}", source=self.source, field=self._f(key))
+        return v
+
+    def bool(self, key: str, default: Any = None) -> bool:
+        v = self._get(key, default)
+        if not isinstance(v, bool):
+            raise SceneError(f"expected true or false, got {_tname(v)}", source=self.source, field=self._f(key))
+        return v
+
+    def choice(self, key: str, options: tuple[str, ...], default: Any = None) -> str:
+        v = self.str(key, default)
+        if v not in options:
+            raise SceneError(f"expected one of {', '.join(options)}, got {_short(v)}", source=self.source,
+                             field=self._f(key))
         return v
 
     def point(self, key: str, default: Any = None) -> tuple[float, float]:
@@ -389,16 +477,7 @@ def _parse_scene(text: str, source: str, check_drivable: bool = True) -> Scene:
     marking_width = lot.num("marking_width", 0.12, positive=True, bounds=MARKING_WIDTH_M)
     rows: list[Row] = []
     for r in lot.tables("rows"):
-        heading = math.radians(r.num("heading_deg", _REQUIRED, bounds=ANGLE_DEG, unit="deg"))
-        along_deg = r.num("along_deg", math.degrees(heading) + 90.0, bounds=ANGLE_DEG, unit="deg")
-        markings = r.str("markings", "lines")
-        if markings not in ("lines", "none"):
-            raise SceneError(f"expected 'lines' or 'none', got {markings!r}", source=source,
-                             field=f"{r.path}.markings")
-        rows.append(Row(r.str("name", _REQUIRED), r.point("first_center", _REQUIRED), heading,
-                        math.radians(along_deg), r.int("count", _REQUIRED, positive=True, maximum=MAX_SLOTS),
-                        r.num("slot_width", _REQUIRED, positive=True, bounds=SLOT_WIDTH_M),
-                        r.num("slot_length", _REQUIRED, positive=True, bounds=SLOT_LENGTH_M), markings))
+        rows.append(_row(r, source))
         r.finish()
         if sum(row.count for row in rows) > MAX_SLOTS:
             raise SceneError(f"at most {MAX_SLOTS} slots in all rows together", source=source,
@@ -406,7 +485,8 @@ def _parse_scene(text: str, source: str, check_drivable: bool = True) -> Scene:
     aisles = []
     for a in lot.tables("aisles"):
         aisles.append(Polyline(a.str("name", _REQUIRED), a.points("points", 2),
-                               a.num("width", _REQUIRED, positive=True, bounds=LANE_WIDTH_M), "aisle"))
+                               a.num("width", _REQUIRED, positive=True, bounds=LANE_WIDTH_M), "aisle",
+                               a.bool("one_way", False)))
         a.finish()
     pillars = []
     for i, pl in enumerate(lot.tables("pillars")):
@@ -435,22 +515,84 @@ def _parse_scene(text: str, source: str, check_drivable: bool = True) -> Scene:
     roads = []
     for rd in root.tables("roads"):
         roads.append(Polyline(rd.str("name", _REQUIRED), rd.points("points", 2),
-                              rd.num("width", _REQUIRED, positive=True, bounds=LANE_WIDTH_M), "road"))
+                              rd.num("width", _REQUIRED, positive=True, bounds=LANE_WIDTH_M), "road",
+                              rd.bool("one_way", False)))
         rd.finish()
     root.finish()
 
-    slots = []
-    for row in rows:
-        step = np.array([math.cos(row.along), math.sin(row.along)]) * row.slot_width
-        for k in range(row.count):
-            cx, cy = np.asarray(row.first_center) + k * step
-            slots.append(Slot(len(slots), row.name, k, float(cx), float(cy), row.heading,
-                              row.slot_width, row.slot_length))
+    slots, info = _slots(rows)
     scene = Scene(name, source, text, boundary, wall_height, tuple(rows), tuple(slots), tuple(aisles),
                   tuple(roads), tuple(pillars), tuple(islands), tuple(entrances), description,
-                  marking_width)
+                  marking_width, slot_info=tuple(info))
     validate_geometry(scene, check_drivable=check_drivable)
     return scene
+
+
+def _row(r: _Reader, source: str) -> Row:
+    """One [[lot.rows]] table (see the module docstring for the layouts)."""
+    heading = math.radians(r.num("heading_deg", _REQUIRED, bounds=ANGLE_DEG, unit="deg"))
+    along_deg = r.num("along_deg", math.degrees(heading) + 90.0, bounds=ANGLE_DEG, unit="deg")
+    markings = r.str("markings", "lines")
+    if markings not in ("lines", "none"):
+        raise SceneError(f"expected 'lines' or 'none', got {markings!r}", source=source,
+                         field=f"{r.path}.markings")
+    name = r.str("name", _REQUIRED)
+    first = r.point("first_center", _REQUIRED)
+    count = r.int("count", _REQUIRED, positive=True, maximum=MAX_SLOTS)
+    width = r.num("slot_width", _REQUIRED, positive=True, bounds=SLOT_WIDTH_M)
+    length = r.num("slot_length", _REQUIRED, positive=True, bounds=SLOT_LENGTH_M)
+    angle_deg = r.num("angle_deg", 90.0, unit="deg")
+    if angle_deg != 0.0 and not SLOT_ANGLE_DEG[0] <= angle_deg <= SLOT_ANGLE_DEG[1]:
+        raise SceneError(f"expected 0 (parallel) or {SLOT_ANGLE_DEG[0]:g}..{SLOT_ANGLE_DEG[1]:g} deg "
+                         f"(90: perpendicular), got {angle_deg:g}", source=source, field=f"{r.path}.angle_deg")
+    angle = math.pi / 2 if angle_deg == 90.0 else math.radians(angle_deg)
+    # Slots of a row lie side by side: centres a slot's width apart across their axes, which along the
+    # aisle is width / sin(angle) (a slot's length for parallel slots). A larger stall leaves gaps.
+    least = length if angle == 0.0 else width / math.sin(angle)
+    stall = None
+    if "stall_width" in r.t:
+        stall = r.num("stall_width", _REQUIRED, positive=True, bounds=(SLOT_WIDTH_M[0], SLOT_LENGTH_M[1] + 10.0))
+        if stall < least - 1e-6:
+            raise SceneError(f"expected at least {least:.3g} m (slots of {width:g} m at {angle_deg:g} deg would "
+                             f"overlap), got {stall:g}", source=source, field=f"{r.path}.stall_width")
+    elif angle != math.pi / 2:
+        stall = least
+    r.used.add("stall_width")
+    kind = r.choice("kind", SLOT_KINDS, "regular")
+    kinds = [kind] * count
+    per_slot = r._get("slot_kinds", {})
+    if not isinstance(per_slot, dict):
+        raise SceneError(f"expected a table of slot index = kind, got {_tname(per_slot)}", source=source,
+                         field=f"{r.path}.slot_kinds")
+    for key, value in per_slot.items():
+        f = f"{r.path}.slot_kinds.{key}"
+        if not (key.isascii() and key.isdigit() and int(key) < count):
+            raise SceneError(f"expected a slot index 0..{count - 1}, got {_short(key)}", source=source, field=f)
+        if value not in SLOT_KINDS:
+            raise SceneError(f"expected one of {', '.join(SLOT_KINDS)}, got {_short(value)}", source=source,
+                             field=f)
+        kinds[int(key)] = value
+    park = r.choice("park", PARK_MODES, "") if "park" in r.t else None
+    r.used.add("park")
+    return Row(name, first, heading, math.radians(along_deg), count, width, length, markings, angle, stall,
+               tuple(kinds), park)
+
+
+def _slots(rows: list[Row]) -> tuple[list[Slot], list[SlotInfo]]:
+    """The slots of every row, in row order, and what a Slot does not carry (SlotInfo)."""
+    slots, info = [], []
+    for row in rows:
+        yaw = wrap_angle(row.axis) if row.layout != "perpendicular" else row.heading
+        spacing = row.slot_width if row.stall is None else row.stall
+        step = np.array([math.cos(row.along), math.sin(row.along)]) * spacing
+        entry = row.heading if row.layout == "parallel" else yaw     # parallel: in from the long side
+        for k in range(row.count):
+            cx, cy = np.asarray(row.first_center) + k * step
+            slots.append(Slot(len(slots), row.name, k, float(cx), float(cy), yaw, row.slot_width,
+                              row.slot_length))
+            info.append(SlotInfo(f"{row.name}{k}", row.kinds[k] if row.kinds else "regular", row.layout, entry,
+                                 row.park))
+    return slots, info
 
 
 def validate_geometry(scene: Scene, *, check_drivable: bool = True) -> None:
@@ -464,6 +606,16 @@ def validate_geometry(scene: Scene, *, check_drivable: bool = True) -> None:
             if it.name in seen:
                 raise SceneError(f"duplicate name {it.name!r}", source=src, field=f"{kind}[{i}].name")
             seen.add(it.name)
+    labels: dict[str, int] = {}
+    row_index = {r.name: i for i, r in enumerate(scene.rows)}
+    for s in scene.slots:
+        label = scene.info(s).label
+        if label in labels:
+            o = scene.slots[labels[label]]
+            raise SceneError(f"slot label {label!r} is ambiguous: slot {s.index} of row {s.row!r} and slot "
+                             f"{o.index} of row {o.row!r} both have it (rename a row)", source=src,
+                             field=f"lot.rows[{row_index[s.row]}].name")
+        labels[label] = s.id
     lot = scene.lot_polygon
     if not lot.is_valid or lot.area <= 0:
         raise SceneError("boundary polygon is self-intersecting or has no area", source=src,
@@ -535,6 +687,9 @@ def validate_geometry(scene: Scene, *, check_drivable: bool = True) -> None:
         if not graph.reachable_from_entrance(s):
             raise SceneError(f"slot {s.row}{s.index} is unreachable: its aisle is not connected to an "
                              f"entrance", source=src, field=f"lot.rows[{row_index[s.row]}]")
+        if graph.one_way and not graph.reachable_with_the_flow(s):
+            raise SceneError(f"slot {s.row}{s.index} is unreachable without driving against a one-way aisle "
+                             f"or road", source=src, field=f"lot.rows[{row_index[s.row]}]")
     if check_drivable:
         from parkpilot.drivability import check_drivable as _check_drivable
         _check_drivable(scene)

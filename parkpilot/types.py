@@ -319,3 +319,21 @@ def default_ultrasonic_mounts(p: VehicleParams = VehicleParams()) -> tuple[Ultra
         UltrasonicMount("right_front", xf - 0.6, -hw, -90 * _DEG_RAD),
         UltrasonicMount("right_rear", xr + 0.5, -hw, -90 * _DEG_RAD),
     )
+
+
+@dataclass(frozen=True)
+class ExpertPlan:
+    """The scripted expert's plan from this tick's estimate, as a timed trajectory (recording schema 1.4,
+    /planning/expert_plan), and whether this tick's command was perturbed (collect --perturb).
+
+    `points` (K, 2): the rear axle at t + k * step_s, k = 1..K, in the ego frame of the estimate the
+    expert acted on (drivers/plan_label.py); the dataset's `expert_plan` label resamples it.
+    `steer_offset` (rad, steering wheel) and `pedal_offset` (throttle minus brake) are what was added to
+    the expert's command this tick (0 when not perturbed)."""
+
+    t: float
+    step_s: float
+    points: np.ndarray
+    perturbed: bool = False
+    steer_offset: float = 0.0
+    pedal_offset: float = 0.0

@@ -214,3 +214,37 @@ def test_drive_cli_takes_the_steering_mode_and_speed_limit(monkeypatch, capsys):
     capsys.readouterr()
     assert main(args + ["--speed-limit", "-1"]) == 2
     assert "--speed-limit" in capsys.readouterr().err
+
+
+def test_drive_takes_the_shipped_model_unless_told_otherwise(monkeypatch, tmp_path, capsys):
+    """Without --model, `drive` loads models/parkpilot-cpu when the checkout has it (Tab engages it out of
+    the box); --no-model drives without; a checkout without it drives without, as before."""
+    import parkpilot.app.session as session_mod
+    import parkpilot.paths as paths
+    from parkpilot.cli import main
+    seen = []
+    monkeypatch.setattr(session_mod, "DriveSession", lambda options: seen.append(options) or _Stop())
+    monkeypatch.setattr(paths, "SHIPPED_MODEL", tmp_path / "parkpilot-cpu")
+    args = ["drive", "--headless", "--no-record", "--lockstep", "--max-frames", "1"]
+    for extra in ([], ["--no-model"], ["--model", "elsewhere"]):
+        with pytest.raises(_Stopped):
+            main(args + extra)
+    (tmp_path / "parkpilot-cpu").mkdir()
+    (tmp_path / "parkpilot-cpu" / "provenance.json").write_text("{}")
+    for extra in ([], ["--no-model"]):
+        with pytest.raises(_Stopped):
+            main(args + extra)
+    assert [o.model for o in seen] == [None, None, "elsewhere", str(tmp_path / "parkpilot-cpu"), None]
+    with pytest.raises(SystemExit) as exc:
+        main(args + ["--no-model", "--model", "x"])
+    assert exc.value.code == 2 and "not allowed with" in capsys.readouterr().err
+
+
+class _Stopped(Exception):
+    pass
+
+
+class _Stop:
+    """Stands in for the session: the test only looks at the options drive built."""
+    def __init__(self):
+        raise _Stopped

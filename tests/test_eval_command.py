@@ -98,3 +98,30 @@ def test_ablate_checks_the_checkpoint_is_that_ablation(tiny_checkpoint, tmp_path
 def test_expert_rejects_model_only_options(tmp_path, capsys):
     assert main(["eval", "--expert", "--corrupt", "blur", "--out", str(tmp_path / "x")]) == 2
     assert "--model only" in capsys.readouterr().err
+
+
+def test_without_model_or_expert_eval_takes_the_shipped_model(tiny_checkpoint, tmp_path, capsys, monkeypatch):
+    import shutil
+
+    import parkpilot.paths as paths
+    monkeypatch.setattr(paths, "SHIPPED_MODEL", tmp_path / "models" / "parkpilot-cpu")
+    assert main(["eval", "--episodes", "1", "--out", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert "give --model CKPT or --expert" in err and len(err.strip().splitlines()) == 1
+    shutil.copytree(tiny_checkpoint, paths.SHIPPED_MODEL)
+    assert main(["eval", "--episodes", "1", "--seed", "50", "--timeout", "1", "--planner-latency", "0.1",
+                 "--planning-hz", "5", "--no-record", "--out", str(tmp_path / "s"), "--quiet", "--json"]) == 0
+    s = last_json(capsys.readouterr().out)
+    assert s["checkpoint"] == str(paths.SHIPPED_MODEL) and s["driver"] == "policy"
+
+
+def test_hide_past_is_recorded_in_the_evaluation(tiny_checkpoint, tmp_path, capsys):
+    out = tmp_path / "h"
+    assert main(["eval", "--model", str(tiny_checkpoint), "--episodes", "1", "--seed", "50", "--timeout", "1",
+                 "--planner-latency", "0.1", "--planning-hz", "5", "--hide-past", "--no-record", "--out", str(out),
+                 "--quiet", "--json"]) == 0
+    s = last_json(capsys.readouterr().out)
+    assert s["hide_past"] is True and "--hide-past" in s["command"]
+    import tomllib
+    assert tomllib.loads((out / "eval_config.toml").read_text())["collect"]["policy"]["hide_past"] is True
+    assert main(["eval", "--expert", "--hide-past", "--out", str(tmp_path / "x")]) == 2

@@ -47,7 +47,7 @@ def _quat_matrix(q: dict) -> np.ndarray:
 
 def test_channels_and_their_foxglove_schemas(rec):
     reader = EpisodeReader(rec)
-    assert reader.metadata.schema_version == "1.3"
+    assert reader.metadata.schema_version == "1.4"
     schemas = {c.topic: s.name for s, c, _m in reader.raw_messages()}
     assert schemas["/tf"] == "foxglove.FrameTransforms" and schemas["/scene/lot"] == "foxglove.SceneUpdate"
     assert schemas["/planning/trajectory"] == "foxglove.PosesInFrame"

@@ -268,6 +268,6 @@ def test_a_local_pretrained_qwen2_folder_loads_through_llm(one_episode, tmp_path
     shutil.rmtree(folder)                      # the checkpoint stands alone
     planner = Planner.load(out / "last")
     assert planner.run.model.language.hidden == 48 and planner.run.model.language.pretrained == ""
-    weights = ckpt._load_tensors(out / "last" / "model.safetensors", "cpu")
+    weights = ckpt.load_tensors(out / "last" / "model.safetensors", "cpu")
     lm_keys = [k for k in weights if "embed_tokens" in k]
     assert lm_keys and weights[lm_keys[0]].shape[1] == 48

@@ -30,7 +30,7 @@ class FakePlanner:
         self.memory = []
         self.reset()
 
-    def reset(self, cameras=None, params=None):
+    def reset(self, cameras=None, params=None, *, hide_past=None):
         self.resets += 1
         self.memory = []
         self.frames = {}
@@ -212,3 +212,30 @@ def test_real_tiny_checkpoint_plans_and_drives(tiny_checkpoint, default_scene):
     assert d.stats.descriptions >= 1 and isinstance(d.description, str)
     s = d.summary()
     assert s["planner_p50_ms"] > 0 and s["mpc_p99_ms"] is not None
+
+
+def test_hide_past_plans_as_if_the_car_had_stood_still(tiny_checkpoint, default_scene):
+    """--hide-past: the planner's past track is zeros (what model.past_dropout trains for), so a car that
+    drove here plans exactly as one that stood at the same pose, and unlike the same car with its past."""
+    from parkpilot.episode import EpisodeConfig, sample_episode
+    from parkpilot.learning.planner import Planner
+    from parkpilot.sim.vehicle import SimVehicle, SimVehicleConfig
+    from parkpilot.types import VehicleParams
+    p = VehicleParams()
+    ep = sample_episode(default_scene, 3, EpisodeConfig(distance_class="short"), p)
+    veh = SimVehicle(default_scene, ep, p, SimVehicleConfig(render_cameras=True))
+    bundle = veh.read()
+    while not bundle.cameras:                  # cameras run at 10 Hz: wait for the first frames
+        bundle = veh.read()
+
+    def plan(moving: bool, hide: bool) -> np.ndarray:
+        planner = Planner.load(tiny_checkpoint)
+        planner.reset(veh.cameras, p, hide_past=hide)
+        for k in range(20):
+            t = 0.1 * k
+            planner.observe(EgoState(t, 2.0 * t - 4.0 if moving else 0.0, 0.0, 0.0, 2.0), bundle)
+        return planner.plan(EgoState(2.0, 0.0, 0.0, 0.0, 2.0), bundle, ep.target).trajectory.points
+
+    hidden, still, with_past = plan(True, True), plan(False, False), plan(True, False)
+    assert np.array_equal(hidden, still)
+    assert not np.allclose(hidden, with_past, atol=1e-6)

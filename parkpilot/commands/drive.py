@@ -37,9 +37,12 @@ def register(sub) -> None:
                         "returns to straight when the keys are released")
     p.add_argument("--speed-limit", type=float, default=8.0, metavar="KMH",
                    help="speed limiter in km/h (default 8; 0 for none); Shift limits to 3 km/h")
-    p.add_argument("--model", default=None, metavar="CKPT",
-                   help="a trained checkpoint folder: Tab engages the model (through the MPC and the safety "
-                        "supervisor, which may refuse and says why); any driving key takes over at once")
+    model = p.add_mutually_exclusive_group()
+    model.add_argument("--model", default=None, metavar="CKPT",
+                       help="a trained checkpoint folder: Tab engages the model (through the MPC and the safety "
+                            "supervisor, which may refuse and says why); any driving key takes over at once "
+                            "(default: the shipped models/parkpilot-cpu when this checkout has it)")
+    model.add_argument("--no-model", action="store_true", help="drive without a model (Tab does nothing)")
     p.add_argument("--vehicle", choices=("sim", "sim-can", "can"), default="sim",
                    help="sim: the simulator; sim-can: the simulated car's ECUs on a virtual CAN bus, driven "
                         "through CanVehicle; can: the real car (README: Running on a real car)")
@@ -80,6 +83,9 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.speed_limit) and args.speed_limit >= 0):
         from parkpilot.errors import ConfigError
         raise ConfigError(f"expected km/h >= 0, got {args.speed_limit}", field="--speed-limit")
+    if args.model is None and not args.no_model:
+        from parkpilot.paths import shipped_model
+        args.model = shipped_model()
     options = DriveOptions(scene=args.scene, seed=args.seed, range=args.range, out=args.out,
                            record=not args.no_record, keep_only_accepted=args.keep_only_accepted,
                            jpeg_quality=args.jpeg_quality, model=args.model,

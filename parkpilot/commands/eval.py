@@ -19,6 +19,7 @@ import re
 import sys
 from pathlib import Path
 
+from parkpilot.backends import add_arguments as add_backend_arguments
 from parkpilot.commands.drive import _int_in
 from parkpilot.errors import ConfigError
 from parkpilot.scene import DEFAULT_SCENE
@@ -36,8 +37,9 @@ def register(sub) -> None:
         description="Closed-loop episodes headless, through the same episode runner and safety supervisor as "
                     "`collect` and the app. Writes a recording and a CSV row per episode, summary.json, "
                     "paths.png.")
-    who = p.add_mutually_exclusive_group(required=True)
-    who.add_argument("--model", metavar="CKPT", help="checkpoint folder of the policy to evaluate")
+    who = p.add_mutually_exclusive_group()
+    who.add_argument("--model", metavar="CKPT",
+                     help="checkpoint folder of the policy to evaluate (default: the shipped models/parkpilot-cpu)")
     who.add_argument("--expert", action="store_true", help="evaluate the scripted expert (the reference row)")
     p.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene file (default: scenes/default.toml)")
     p.add_argument("--range", choices=("short", "long"), default="short", help="start distance class")
@@ -57,8 +59,13 @@ def register(sub) -> None:
     p.add_argument("--planner-latency", type=float, default=None, metavar="S",
                    help="apply each plan S seconds after its observation (reproducible figures); default: "
                         "its measured latency")
+    p.add_argument("--hide-past", action="store_true",
+                   help="the model sees no past track (zeros, as model.past_dropout trained it to): it plans "
+                        "from the cameras, the ego state and the goal alone")
     p.add_argument("--planning-hz", type=float, default=10.0, help="planning rate (default 10 Hz)")
-    p.add_argument("--workers", type=_int_in(1, 256), default=1, help="parallel worker processes")
+    p.add_argument("--workers", type=_int_in(1, 256), default=1,
+                   help="parallel worker processes (with --backend ray: the local Ray instance's CPUs)")
+    add_backend_arguments(p)
     p.add_argument("--vehicle", choices=("sim", "sim-can"), default="sim",
                    help="sim: the simulator directly; sim-can: the simulated car's ECUs on a virtual CAN bus, "
                         "driven through CanVehicle as a real car is (the same vehicles as collect --vehicle)")
@@ -108,11 +115,13 @@ def command_line(args) -> str:
     if args.corrupt:
         parts += ["--corrupt-camera", args.corrupt_camera]
     if args.model:
-        parts += ["--planning-hz", str(args.planning_hz)]
+        parts += ["--planning-hz", str(args.planning_hz)] + (["--hide-past"] if args.hide_past else [])
     if args.no_cameras:
         parts.append("--no-cameras")
     if args.vehicle != "sim":
         parts += ["--vehicle", args.vehicle]
+    if getattr(args, "backend", "local") != "local":      # where it ran; the episodes are the same
+        parts += ["--backend", args.backend, *(["--address", args.address] if args.address else [])]
     return " ".join(parts + ["--workers", str(args.workers), "--out", str(args.out)])
 
 
@@ -124,7 +133,7 @@ def build_config(args):
         from parkpilot.drivers.policy import PolicyConfig
         policy = PolicyConfig(checkpoint=str(args.model), planning_hz=args.planning_hz,
                               planner_latency_s=args.planner_latency, corrupt=args.corrupt,
-                              corrupt_camera=args.corrupt_camera)
+                              corrupt_camera=args.corrupt_camera, hide_past=args.hide_past)
     judge = JudgeConfig() if args.timeout is None else JudgeConfig(timeout_s=args.timeout)
     return CollectConfig(scene=args.scene, episodes=args.episodes, range=args.range, seed=args.seed,
                          workers=args.workers, out=args.out, keep_all=True, cameras=not args.no_cameras,
@@ -139,14 +148,25 @@ def run(args) -> int:
     from parkpilot.paths import inside, output_dir
     from parkpilot.scene import load_scene
 
+    if not args.model and not args.expert:
+        from parkpilot.paths import SHIPPED_MODEL, shipped_model
+        args.model = shipped_model()
+        if args.model is None:
+            raise ConfigError(f"give --model CKPT or --expert (this checkout has no shipped model in "
+                              f"{SHIPPED_MODEL})", field="--model")
     if args.planner_latency is not None and not args.planner_latency >= 0:
         raise ConfigError(f"must be >= 0 s, got {args.planner_latency}", field="--planner-latency")
     if args.timeout is not None and not (args.timeout > 0 and args.timeout < 1e6):
         raise ConfigError(f"must be a positive number of seconds, got {args.timeout}", field="--timeout")
-    if args.expert and (args.corrupt or args.ablate or args.planner_latency is not None):
-        raise ConfigError("--corrupt, --ablate and --planner-latency apply to --model only", field="--expert")
+    if args.expert and (args.corrupt or args.ablate or args.planner_latency is not None or args.hide_past):
+        raise ConfigError("--corrupt, --ablate, --planner-latency and --hide-past apply to --model only",
+                          field="--expert")
+    from parkpilot.backends import check, from_args
+    backend = from_args(args)
+    check(backend)           # Ray missing or its cluster unreachable: one line, before anything is written
     meta: dict = {"driver": "policy" if args.model else "expert", "checkpoint": args.model, "ablate": args.ablate,
                   "corrupt": args.corrupt, "corrupt_camera": args.corrupt_camera if args.corrupt else None,
+                  "hide_past": args.hide_past or None,
                   "planner_latency_s": args.planner_latency, "planning_hz": args.planning_hz if args.model else None,
                   "vehicle": args.vehicle, "command": command_line(args)}
     if args.model:
@@ -180,12 +200,13 @@ def run(args) -> int:
     resolved["eval"] = {k: v for k, v in meta.items() if v is not None and not isinstance(v, (list, dict))}
     (out / "eval_config.toml").write_text(tomli_w.dumps(resolved))
 
-    results, wall = run_jobs([(config, i) for i in range(config.episodes)], config.workers, not args.quiet)
+    results, wall = run_jobs([(config, i) for i in range(config.episodes)], config.workers, not args.quiet,
+                             backend=backend)
     write_csv(out / "episodes.csv", results)
     lat = [x for r in results for x in (r.latencies_ms or [])]
     summary = closed_loop_summary(results, latencies_ms=lat if args.model else None)
     summary.update({"scene": args.scene, "range": args.range, "seed": args.seed, "wall_s": round(wall, 2),
-                    "workers": args.workers, "out": str(out), **meta})
+                    "workers": args.workers, "backend": backend.kind, "out": str(out), **meta})
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     draw_paths(scene, results, out / "paths.png")
     print_summary(summary)

@@ -61,6 +61,7 @@ class PolicyConfig:
     mpc_time_budget_ms: float = math.inf     # headless: the world waits for the MPC (deterministic);
     #                                          the app uses the MPC's real-time budget
     device: str = "cpu"
+    hide_past: bool = False                  # the planner sees no past track (Planner.hide_past)
 
     def __post_init__(self):
         if not (isinstance(self.planning_hz, (int, float)) and math.isfinite(self.planning_hz)
@@ -176,7 +177,7 @@ class PolicyDriver:
             self.goal = goal
         if cameras is not None:
             self.cameras = list(cameras)
-        self.planner.reset(getattr(self, "cameras", None), self.params)
+        self.planner.reset(getattr(self, "cameras", None), self.params, hide_past=self.config.hide_past)
         self.mpc.reset()
         self.active: PlanRecord | None = None
         self.pending: PlanRecord | None = None

@@ -31,6 +31,8 @@ FORMAT_VERSION = 1
 MODEL_FILE, CONFIG_FILE, TOKENIZER_DIR, PROVENANCE_FILE = ("model.safetensors", "config.toml", "tokenizer",
                                                            "provenance.json")
 STATE_TENSORS, STATE_JSON = "train_state.safetensors", "train_state.json"
+# shipped models (learning/ship.py): int8 tensors carry a float32 NAME.__scale__ per row
+SCHEME_KEY, SCALE_SUFFIX = "parkpilot.weights", ".__scale__"
 
 
 def git_commit(path: Path | None = None) -> str:
@@ -143,7 +145,7 @@ def load_weights(folder: str | Path, model: torch.nn.Module, *, map_location: st
     """Load model.safetensors into `model` strictly; any missing, unexpected or mis-shaped tensor is a
     one-line CheckpointError (a checkpoint of another config)."""
     path = Path(folder) / MODEL_FILE
-    state = _load_tensors(path, map_location)
+    state = dequantize(load_tensors(path, map_location))
     own = model.state_dict()
     missing = [k for k in own if k not in state]
     unexpected = [k for k in state if k not in own]
@@ -169,10 +171,10 @@ def load_train_state(folder: str | Path) -> tuple[dict, dict[str, torch.Tensor]]
                               source=str(folder)) from None
     except json.JSONDecodeError:
         raise CheckpointError("train_state.json is not valid JSON", source=str(folder)) from None
-    return state, _load_tensors(folder / STATE_TENSORS, "cpu")
+    return state, load_tensors(folder / STATE_TENSORS, "cpu")
 
 
-def _load_tensors(path: Path, map_location: str) -> dict[str, torch.Tensor]:
+def load_tensors(path: Path, map_location: str = "cpu") -> dict[str, torch.Tensor]:
     try:
         return load_file(str(path), device=map_location)
     except FileNotFoundError:
@@ -180,3 +182,18 @@ def _load_tensors(path: Path, map_location: str) -> dict[str, torch.Tensor]:
     except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
         raise CheckpointError(f"damaged or not a safetensors file ({str(exc).splitlines()[0][:100]})",
                               source=str(path)) from None
+
+
+def dequantize(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Float32 weights from a shipped file's tensors (any scheme; a plain checkpoint passes through)."""
+    out = {}
+    for name, t in tensors.items():
+        if name.endswith(SCALE_SUFFIX):
+            continue
+        scale = tensors.get(name + SCALE_SUFFIX)
+        if scale is not None:
+            t = (t.float().reshape(t.shape[0], -1) * scale.float()[:, None]).reshape(t.shape)
+        elif t.dtype == torch.float16:
+            t = t.float()
+        out[name] = t
+    return out

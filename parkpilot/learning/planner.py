@@ -52,6 +52,9 @@ class Planner:
         self.history_s = run.data.past_step_s * run.data.past_count + 1.0
         self._cams: list[CameraCalibration] = []
         self._params = VehicleParams()
+        # True: the model sees no past track (zeros, what model.past_dropout trains it for): it must plan
+        # from the cameras, the ego state and the goal instead of extrapolating its own motion
+        self.hide_past = False
         self.reset()
 
     @staticmethod
@@ -70,7 +73,10 @@ class Planner:
 
     # --- per episode ----------------------------------------------------------------------------
 
-    def reset(self, cameras: list[CameraCalibration] | None = None, params: VehicleParams | None = None) -> None:
+    def reset(self, cameras: list[CameraCalibration] | None = None, params: VehicleParams | None = None, *,
+              hide_past: bool | None = None) -> None:
+        if hide_past is not None:
+            self.hide_past = hide_past
         if cameras is not None:
             self._cams = list(cameras)
         if params is not None:
@@ -117,6 +123,8 @@ class Planner:
         pose_now = np.array([ego.x, ego.y, ego.yaw])
         past = past_points(hist[:, 0], hist[:, 1:], ego.t, pose_now, step=self.run.data.past_step_s,
                            count=self.run.data.past_count)
+        if self.hide_past:
+            past = np.zeros_like(past)
         d = self.device
         batch = {
             "ego": torch.as_tensor(ego_vector(ego, self._params), device=d)[None],

@@ -19,8 +19,8 @@ import cv2
 import numpy as np
 
 from parkpilot.recording.records import CompressedFrame, KeyEvent, TickStamp
-from parkpilot.types import (CameraFrame, CanFrame, Command, EgoState, Gear, GearSample, GnssSample, ImuSample,
-                             PedalSample, SteeringSample, UltrasonicSample, VehicleTruth,
+from parkpilot.types import (CameraFrame, CanFrame, Command, EgoState, ExpertPlan, Gear, GearSample, GnssSample,
+                             ImuSample, PedalSample, SteeringSample, UltrasonicSample, VehicleTruth,
                              WheelSpeedSample)
 
 # --- topics -------------------------------------------------------------------------------------
@@ -42,6 +42,7 @@ SUPERVISOR_EVENTS = "/supervisor/events"   # schema 1.1: mode changes, refusals,
 KEYS = "/input/keys"
 GROUND_TRUTH = "/ground_truth/vehicle"   # simulator truth: labels/metrics only, never a driver input
 CAN_FRAMES = "/can/frames"               # schema 1.2: a CAN car's raw frames, rx and tx (decoded streams too)
+EXPERT_PLAN = "/planning/expert_plan"    # schema 1.4: the expert's timed plan + the tick's perturbation
 
 # SensorBundle list field -> topic
 SENSOR_TOPICS = {"imu": IMU, "wheel_speed": WHEEL_SPEED, "steering": STEERING, "pedals": PEDALS,
@@ -203,6 +204,24 @@ def encode_truth(v: VehicleTruth) -> dict:
             "throttle": _num(v.throttle), "brake": _num(v.brake), "gear": Gear(v.gear).value}
 
 
+def encode_expert_plan(p: ExpertPlan) -> dict:
+    # flat x and y lists (Foxglove: no arrays of arrays), rounded to the millimetre: 50 Hz x 80 points
+    pts = np.asarray(p.points, float).reshape(-1, 2)
+    return {"timestamp": stamp(p.t), "t": p.t, "step_s": float(p.step_s),
+            "x": [_num(round(v, 3)) for v in pts[:, 0]], "y": [_num(round(v, 3)) for v in pts[:, 1]],
+            "perturbed": bool(p.perturbed), "steer_offset": _num(p.steer_offset),
+            "pedal_offset": _num(p.pedal_offset)}
+
+
+def _decode_expert_plan(d: dict) -> ExpertPlan:
+    x, y = d["x"], d["y"]
+    if len(x) != len(y):
+        raise ValueError(f"x has {len(x)} points, y {len(y)}")
+    pts = np.array([[_f(a), _f(b)] for a, b in zip(x, y)], float).reshape(-1, 2)
+    return ExpertPlan(float(d["t"]), float(d["step_s"]), pts, bool(d["perturbed"]), _f(d["steer_offset"]),
+                      _f(d["pedal_offset"]))
+
+
 # --- decoders (JSON payload -> typed record) ----------------------------------------------------
 
 def _decode_camera(d: dict, decode_images: bool):
@@ -247,6 +266,7 @@ _DECODERS: dict[str, Callable[[dict], Any]] = {
         float(d["t"]), _f(d["x"]), _f(d["y"]), _f(d["yaw"]), _f(d["v"]), _f(d["yaw_rate"]),
         _f(d["accel"]), _f(d["wheel_angle"]), _f(d["steering_wheel_angle"]), _f(d["throttle"]),
         _f(d["brake"]), Gear(d["gear"])),
+    "parkpilot.ExpertPlan": _decode_expert_plan,
 }
 IMAGE_SCHEMA = "foxglove.CompressedImage"
 
@@ -374,6 +394,16 @@ _SCHEMAS: dict[str, dict] = {
              "description": "data length as python-can gives it (classic CAN: 0..8 bytes)"},
         data={"type": "string", "pattern": "^([0-9a-f]{2})*$", "description": "payload bytes, hex"},
         direction={"type": "string", "enum": ["rx", "tx"]}),
+    "parkpilot.ExpertPlan": _obj(
+        "parkpilot.ExpertPlan", "The scripted expert's plan from this tick's estimate, timed (schema 1.4): the "
+        "rear axle at t + k*step_s, k = 1..K, in the ego frame of the estimate (x forward, y left, m); and "
+        "whether this tick's command was perturbed (collect --perturb)",
+        step_s={"type": "number", "description": "time between points, s"},
+        x={"type": "array", "items": _NUM, "description": "ego-frame x of each point, m"},
+        y={"type": "array", "items": _NUM, "description": "ego-frame y of each point, m"},
+        perturbed={"type": "boolean", "description": "an offset was added to the expert's command this tick"},
+        steer_offset=_nullable("number_or_null", "steering-wheel offset added, rad"),
+        pedal_offset=_nullable("number_or_null", "throttle-minus-brake offset added")),
     IMAGE_SCHEMA: {
         "$schema": JSON_SCHEMA_DIALECT,
         "title": IMAGE_SCHEMA, "description": "A compressed image", "type": "object",
@@ -404,7 +434,8 @@ def schema_for_topic(topic: str) -> str:
              GEAR: "parkpilot.GearSample", GNSS: "parkpilot.GnssSample",
              ULTRASONIC: "parkpilot.UltrasonicSample", EGO: "parkpilot.EgoState",
              MODE: "parkpilot.SupervisorMode", SUPERVISOR_EVENTS: "parkpilot.SupervisorEvent", KEYS: "parkpilot.KeyEvent",
-             GROUND_TRUTH: "parkpilot.VehicleTruth", CAN_FRAMES: "parkpilot.CanFrame"}
+             GROUND_TRUTH: "parkpilot.VehicleTruth", CAN_FRAMES: "parkpilot.CanFrame",
+             EXPERT_PLAN: "parkpilot.ExpertPlan"}
     if topic in fixed:
         return fixed[topic]
     fox = _fox.schema_for_topic(topic)

@@ -169,6 +169,7 @@ class _TickParts:
         self.keys: list = []
         self.events: list = []
         self.can_frames: list = []
+        self.expert_plan = None
         self.count = 0
 
     def add(self, topic: str, value) -> None:
@@ -195,6 +196,8 @@ class _TickParts:
             self.events.append(value)
         elif topic == codec.CAN_FRAMES:
             self.can_frames.append(value)
+        elif topic == codec.EXPERT_PLAN:
+            self.expert_plan = value
 
     def build(self, stamp: TickStamp) -> Tick:
         bundle = None
@@ -203,7 +206,7 @@ class _TickParts:
                                   cameras=self.cameras, **self.sensors)
         return Tick(index=stamp.index, t=stamp.t, bundle=bundle, ego=self.ego, commands=self.commands,
                     final=self.final, mode=self.mode, truth=self.truth, keys=self.keys,
-                    events=self.events, can_frames=self.can_frames)
+                    events=self.events, can_frames=self.can_frames, expert_plan=self.expert_plan)
 
 
 def _maybe_json(text: str):

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from parkpilot.types import CanFrame, Command, EgoState, SensorBundle, VehicleTruth
+from parkpilot.types import CanFrame, Command, EgoState, ExpertPlan, SensorBundle, VehicleTruth
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,12 +53,19 @@ class Tick:
     keys: list[KeyEvent] = field(default_factory=list)
     events: list[dict] = field(default_factory=list)     # /supervisor/events (schema 1.1; [] before)
     can_frames: list[CanFrame] = field(default_factory=list)   # /can/frames (1.2; CAN cars only)
+    expert_plan: ExpertPlan | None = None    # /planning/expert_plan (1.4; expert drives; None before)
+
+    @property
+    def perturbed(self) -> bool:
+        """Whether the command of this tick was perturbed (collect --perturb); False in older files."""
+        return self.expert_plan is not None and bool(self.expert_plan.perturbed)
 
     def write_kwargs(self) -> dict[str, Any]:
         """Arguments that re-record this tick: `writer.write_tick(**tick.write_kwargs())`."""
         return {"t": self.t, "bundle": self.bundle, "ego": self.ego, "commands": dict(self.commands),
                 "final": self.final, "mode": self.mode, "truth": self.truth, "keys": list(self.keys),
-                "events": list(self.events), "can_frames": list(self.can_frames)}
+                "events": list(self.events), "can_frames": list(self.can_frames),
+                "expert_plan": self.expert_plan}
 
 
 @dataclass(frozen=True, slots=True)

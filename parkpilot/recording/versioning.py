@@ -14,7 +14,10 @@ from parkpilot.errors import RecordingError
 # 1.3: Foxglove's scene channels (parkpilot/recording/foxglove.py): /tf (foxglove.FrameTransforms),
 #      /scene/lot (foxglove.SceneUpdate, once), /calibration/NAME (foxglove.CameraCalibration),
 #      /planning/trajectory (foxglove.PosesInFrame); derived data that parkpilot's readers skip.
-SCHEMA_VERSION = "1.3"
+# 1.4: /planning/expert_plan (parkpilot.ExpertPlan): the expert's plan from each tick's estimate as a timed
+#      trajectory (the dataset's `expert_plan` labels) and whether the tick's command was perturbed
+#      (collect --perturb). Older files have none: Tick.expert_plan is None, Tick.perturbed False.
+SCHEMA_VERSION = "1.4"
 READABLE_MAJOR = 1
 
 

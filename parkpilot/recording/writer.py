@@ -30,7 +30,7 @@ from parkpilot.recording.metadata import (EPISODE_RECORD, OUTCOME_RECORD, Episod
                                           outcome_record, sha256_text)
 from parkpilot.recording.records import KeyEvent, TickStamp
 from parkpilot.recording.versioning import SCHEMA_VERSION
-from parkpilot.types import CanFrame, Command, EgoState, SensorBundle, VehicleTruth
+from parkpilot.types import CanFrame, Command, EgoState, ExpertPlan, SensorBundle, VehicleTruth
 
 PARTIAL_SUFFIX = ".partial"
 
@@ -130,13 +130,16 @@ class EpisodeWriter:
                    mode: str | None = None, truth: VehicleTruth | None = None,
                    keys: Iterable[KeyEvent] | None = None,
                    events: Iterable[dict] | None = None,
-                   can_frames: Iterable[CanFrame] | None = None, plan=None) -> None:
+                   can_frames: Iterable[CanFrame] | None = None, plan=None,
+                   expert_plan: ExpertPlan | None = None) -> None:
         """Record one tick at time `t` (monotonic s). Every argument but t may be None/empty.
 
         `events`: the supervisor's events of this tick (SupervisorEvent.to_dict()), on /supervisor/events.
         `can_frames`: a CAN car's raw frames of this tick (received and sent), on /can/frames.
         `plan`: the autonomous driver's plan of this tick (loop.PlanStatus: `points`, (N, 2) in the current
         ego frame), on /planning/trajectory for Foxglove at most every PLAN_PERIOD_S (it is not read back).
+        `expert_plan`: the expert's timed plan and this tick's perturbation (types.ExpertPlan), on
+        /planning/expert_plan every tick it is given (schema 1.4; read back as Tick.expert_plan).
         Foxglove's scene channels (/tf, /scene/lot, /calibration/NAME; parkpilot/recording/foxglove.py) are
         derived here from the same arguments and the metadata.
         Everything is encoded before anything is written, so bad input (ValueError) leaves no half
@@ -173,6 +176,8 @@ class EpisodeWriter:
             add(codec.CAN_FRAMES, max(frame.t, 0.0), codec.encode_can_frame(frame))
         if truth is not None:
             add(codec.GROUND_TRUTH, truth.t, codec.encode_truth(truth))
+        if expert_plan is not None:
+            add(codec.EXPERT_PLAN, t, codec.encode_expert_plan(expert_plan))
         self._add_foxglove(add, t, bundle, ego, truth, plan)
         add(codec.TICK, t, codec.encode_tick(TickStamp(t, self.ticks, None if bundle is None
                                                        else float(bundle.t))))

@@ -219,9 +219,14 @@ def build_mesh(scene: Scene, obstacles, app: Appearance, rng: np.random.Generato
         _shadows(b, scene, obstacles, app)
     # Paint.
     for row in scene.rows:
-        if row.markings == "lines":
+        if row.markings == "lines" and getattr(row, "layout", "perpendicular") == "perpendicular":
             for quad in _slot_lines(row, scene.marking_width, config.ground_piece_m):
                 b.flat(quad, app.slot_paint)
+        elif row.markings == "lines":          # angled and parallel rows: each slot's own lines
+            for slot in (s for s in scene.slots if s.row == row.name):
+                for edge in scene.marking_lines(slot):
+                    for pa, pc in _pieces(edge, config.ground_piece_m):
+                        b.flat(_strip(pa, pc, scene.marking_width), app.slot_paint)
     for line in _road_edge_lines(scene, config):
         for a, c in _pieces(line, config.ground_piece_m):
             b.flat(_strip(a, c, config.road_line_width), app.road_edge_paint)

@@ -77,6 +77,16 @@ class TopDownRenderer:
         else:
             cv2.polylines(img, [p], closed, color, thickness, lineType=cv2.LINE_AA, shift=2)
 
+    def _arrows(self, img, line, every_m: float = 10.0, length_m: float = 2.5) -> None:
+        """Direction arrows along a one-way centre-line (painted on the ground, as in a real lot)."""
+        s = 0.5 * every_m
+        while s + length_m <= line.length:
+            a, b = line.interpolate(s), line.interpolate(s + length_m)
+            p = self.frame.px(np.array([[a.x, a.y], [b.x, b.y]]))
+            cv2.arrowedLine(img, tuple(int(v) for v in p[0]), tuple(int(v) for v in p[1]), MARKING,
+                            max(1, int(round(0.15 * self.frame.s))), cv2.LINE_AA, 2, 0.4)
+            s += every_m
+
     def _draw_static(self) -> np.ndarray:
         sc, f = self.scene, self.frame
         img = np.empty((f.size[1], f.size[0], 3), np.uint8)
@@ -89,9 +99,16 @@ class TopDownRenderer:
         lw = max(1, int(round(sc.marking_width * f.s)))
         rows = {r.name: r for r in sc.rows}
         for slot in sc.slots:
-            if rows[slot.row].markings == "lines":
+            row = rows[slot.row]
+            if row.markings == "lines" and getattr(row, "layout", "perpendicular") == "perpendicular":
                 c = slot.corners()     # front-left, rear-left, rear-right, front-right (front = deep end)
                 self._poly(img, c[[1, 0, 3, 2]], MARKING, lw, closed=False)
+            elif row.markings == "lines":   # angled, parallel: open on the side it is entered from
+                for edge in sc.marking_lines(slot):
+                    self._poly(img, edge, MARKING, lw, closed=False)
+        for lane in (*sc.aisles, *sc.roads):
+            if getattr(lane, "one_way", False):
+                self._arrows(img, lane.line)
         for isl in sc.islands:
             self._poly(img, isl.polygon, (60, 130, 60))
         for p in sc.pillars:

@@ -16,6 +16,12 @@
 A car that starts closer to something than the margins (by a wall) is not blocked by it: the first
 `start_grace_m` of a path from its own pose are checked with at most half its clearance there.
 
+Parallel slots (scene.py, `angle_deg = 0`) are entered from the long side, where no straight runway
+along the slot axis leads in from the aisle: their runways are short (PARALLEL_RUNWAYS_M), and besides
+reversing straight onto the goal, a candidate may reverse in behind it and finish with a short straight
+forward (mode "reverse_settle", the last move of the usual three-move parallel park). Other slots never
+see these, so their plans are as before.
+
 No free candidate at any margin raises PlanningError.
 """
 from __future__ import annotations
@@ -40,6 +46,11 @@ from parkpilot.scene import Scene
 from parkpilot.types import Slot, VehicleParams
 
 PARK_MODES = ("reverse", "forward", "either")
+SETTLE = "reverse_settle"        # parallel slots: reverse in behind the goal, then straight forward onto it
+# Runways into a parallel slot, m: it leaves the car ~1 m to move along its axis, so the usual runways
+# can't fit. A constant, not a PlannerConfig field: the planner's settings are part of collect's
+# resolved configuration, and a new field would stop older run folders from resuming.
+PARALLEL_RUNWAYS_M = (1.0, 0.7, 0.5)
 
 
 @dataclass(frozen=True)
@@ -97,7 +108,7 @@ class Plan:
 def goal_pose(slot: Slot, params: VehicleParams, direction: str) -> Pose2:
     """Rear-axle pose with the car's centre on the slot centre; nose in (`forward`) or tail in
     (`reverse`)."""
-    yaw = slot.yaw if direction == "forward" else wrap_angle(slot.yaw + math.pi)
+    yaw = slot.yaw if direction == "forward" else wrap_angle(slot.yaw + math.pi)   # (SETTLE: as reverse)
     off = params.center_offset
     return Pose2(slot.x - off * math.cos(yaw), slot.y - off * math.sin(yaw), yaw)
 
@@ -258,13 +269,27 @@ class ParkingPlanner:
     def _search_pass(self, start: Pose2, target: Slot, cruise: Path | None, s_access: float, v_start: float,
                      handover_step: float, radius_table, runways, limits: dict) -> Plan:
         cfg, params = self.config, self.params
-        park = limits.get("park") or cfg.park
+        # A row may say how cars park there (scene.py `park`: angled rows nose-in); it overrides the
+        # expert's own setting. Rows without one (every row of the older scenes) leave it unchanged.
+        park = limits.get("park") or self.scene.info(target).park or cfg.park
         modes = ("reverse", "forward") if park == "either" else (park,)
+        parallel = self.scene.info(target).layout == "parallel"
+        if parallel:
+            runways = PARALLEL_RUNWAYS_M[:len(runways)]
+            if "reverse" in modes:
+                modes = modes + (SETTLE,)
         first_dir, max_cusps = limits.get("first_direction"), limits.get("max_cusps")
         goals = {m: goal_pose(target, params, m) for m in modes}
         radii = [(params.min_turn_radius * f, pen) for f, pen in radius_table]
-        # Hand-over poses: indices on the cruise path (-1 = the car's own pose).
-        handovers: list[tuple[int, Pose2, float]] = [(-1, start, 0.0)]
+        # Hand-over poses: indices on the cruise path (-1 = the car's own pose). Where one-way lanes
+        # make the route go round (far longer than the way as the crow flies), a manoeuvre straight from
+        # the car's pose would be a shortcut against the flow: the car's own pose is left out then.
+        against_flow = False
+        if self.scene.graph.one_way and cruise is not None and s_access > cfg.handover_back_m:
+            access = self.scene.graph.slot_access(target)
+            crow = math.hypot(access.x - start.x, access.y - start.y)
+            against_flow = s_access > 1.5 * crow + cfg.handover_back_m
+        handovers: list[tuple[int, Pose2, float]] = [] if against_flow else [(-1, start, 0.0)]
         if cruise is not None and len(cruise) > 1:
             s = cruise.s
             first_fwd = 0
@@ -283,7 +308,7 @@ class ParkingPlanner:
             # whatever it is doing.
             arrive = 1 if h_idx >= 0 else (int(np.sign(v_start)) if moving else 0)
             for mode, goal in goals.items():
-                run_dir = -1 if mode == "reverse" else 1
+                run_dir = _run_dir(mode)
                 for L in runways:
                     pre = Pose2(goal.x - run_dir * L * math.cos(goal.yaw), goal.y - run_dir * L * math.sin(goal.yaw),
                                 goal.yaw)
@@ -353,7 +378,7 @@ class ParkingPlanner:
         return int(np.argmax(hit)) - 1
 
     def _runway(self, goal: Pose2, mode: str, length: float, margin: Margins) -> Path | None:
-        run_dir = -1 if mode == "reverse" else 1
+        run_dir = _run_dir(mode)
         pre = Pose2(goal.x - run_dir * length * math.cos(goal.yaw), goal.y - run_dir * length * math.sin(goal.yaw),
                     goal.yaw)
         p = straight(pre, length, run_dir, self.config.step_m, FINAL)
@@ -370,6 +395,11 @@ class ParkingPlanner:
         polys = shapely.polygons(footprint_corners(poses, grown, 0.0))
         idx, _ = self.checker.tree.query(polys, predicate="intersects")
         return len(idx) == 0
+
+
+def _run_dir(mode: str) -> int:
+    """Direction of the straight runway onto the goal: back in for "reverse", forward otherwise."""
+    return -1 if mode == "reverse" else 1
 
 
 def final_approach(current: Pose2, goal: Pose2, direction: int, step: float = 0.05,

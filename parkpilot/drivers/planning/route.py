@@ -4,7 +4,10 @@ car can drive.
 
 Routing is directed: the car goes the way it faces (no U-turns at junctions or on the spot), so the
 first edge is the one ahead of it and the edge it stands on is not used backwards. At a junction or a
-corner the edge it stands on is the one it faces along (locate_along), not merely the nearest.
+corner the edge it stands on is the one it faces along (locate_along), not merely the nearest. On a
+scene with one-way lines (RoadGraph.one_way) the search runs on the directed graph: a route never drives
+an edge against its direction, and a car facing against a one-way edge gets no route (the planner then
+plans from its pose alone).
 
 Smoothing is a bounded least-squares problem on lateral offsets d_i from a reference line c_i (the
 route, lightly pre-smoothed so it has normals n_i everywhere): the points p_i = c_i + d_i n_i minimise
@@ -106,6 +109,8 @@ def directed_route(graph: RoadGraph, pose: Pose2, access: Location, extension_m:
     line = LineString(graph.edge_coords(u, v))
     fwd = math.cos(angle_diff(pose.yaw, loc.yaw)) >= 0.0
     a_len = g.edges[access.u, access.v]["length"]
+    if graph.one_way:
+        return _directed_one_way(graph, loc, fwd, access, extension_m, inside)
     parts: list[np.ndarray]
     if {u, v} == {access.u, access.v}:
         s_a = access.s if (u, v) == (access.u, access.v) else length - access.s
@@ -126,17 +131,52 @@ def directed_route(graph: RoadGraph, pose: Pose2, access: Location, extension_m:
             best = (dist[nb] + cb, nb)
     if best is None:
         return None
-    nb = best[1]
+    return _via(graph, first, paths[best[1]], best[1], access, a_len, extension_m, inside)
+
+
+def _via(graph: RoadGraph, first: np.ndarray, path_nodes: list, nb, access: Location, a_len: float,
+         extension_m: float, inside) -> tuple[np.ndarray, float] | None:
+    """The route: the rest of the start edge, the graph path to node nb, then onto the access edge."""
     parts = [first]
-    path_nodes = paths[nb]
     for n0, n1 in zip(path_nodes[:-1], path_nodes[1:]):
         parts.append(graph.edge_coords(n0, n1))
-    # Onto the access edge from node nb.
     from_u = nb == access.u
     s_on = access.s if from_u else a_len - access.s
     a_oriented = LineString(graph.edge_coords(nb, access.v if from_u else access.u))
     parts.append(np.asarray(substring(a_oriented, 0.0, s_on).coords))
     return _finish(graph, parts, access, access.v if from_u else access.u, extension_m, inside)
+
+
+def _directed_one_way(graph: RoadGraph, loc: Location, fwd: bool, access: Location, extension_m: float,
+                      inside) -> tuple[np.ndarray, float] | None:
+    """directed_route on a graph with one-way edges (the same steps, on graph.dg)."""
+    g = graph.g
+    u, v = loc.u, loc.v
+    if not graph.allowed(*((u, v) if fwd else (v, u))):
+        return None
+    length = g.edges[u, v]["length"]
+    line = LineString(graph.edge_coords(u, v))
+    a_len = g.edges[access.u, access.v]["length"]
+    if {u, v} == {access.u, access.v}:
+        s_a = access.s if (u, v) == (access.u, access.v) else length - access.s
+        if (fwd and s_a >= loc.s - 1e-6) or (not fwd and s_a <= loc.s + 1e-6):
+            parts = [np.asarray(substring(line, loc.s, s_a).coords)]
+            return _finish(graph, parts, access, v if fwd else u, extension_m, inside)
+    ahead = v if fwd else u
+    first = np.asarray(substring(line, loc.s, length if fwd else 0.0).coords)
+    view = nx.restricted_view(graph.dg, [], [(u, v), (v, u)])
+    try:
+        dist, paths = nx.single_source_dijkstra(view, ahead, weight="length")
+    except nx.NodeNotFound:
+        return None
+    best = None
+    for nb, cb, ok in ((access.u, access.s, graph.allowed(access.u, access.v)),
+                       (access.v, a_len - access.s, graph.allowed(access.v, access.u))):
+        if ok and nb in dist and (best is None or dist[nb] + cb < best[0]):
+            best = (dist[nb] + cb, nb)
+    if best is None:
+        return None
+    return _via(graph, first, paths[best[1]], best[1], access, a_len, extension_m, inside)
 
 
 def locate_along(graph: RoadGraph, pose: Pose2, tie_m: float = 1.0) -> Location | None:

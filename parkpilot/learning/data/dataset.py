@@ -18,6 +18,22 @@ the only label a real-car recording can have, so simulator and real data train a
 `ground_truth`: the simulator's true track; every file must have it (DatasetError otherwise). Each
 source's future is expressed in its own current frame (smoothed pose / true pose at t), i.e. the
 trajectory as that source sees it; `label_noise()` measures how far the two are apart.
+`expert_plan`: the scripted expert's plan from the frame's estimate, as recorded at that tick
+(/planning/expert_plan, schema 1.4; drivers/plan_label.py: the path ahead timed by its speed profile,
+the car's offset from it closing), resampled in time to the same points, in the frame of the frame's EKF
+estimate (the one the expert planned from). It is the label for perturbed demonstrations
+(collect --perturb): at a perturbed state it says where the expert would take the car, where the driven
+future says where the noise took it. Frames before the expert's first plan (it waits for the EKF to
+settle, the car standing) take the `ekf_smoothed` label; a recording without any plan (older than 1.4,
+or not the expert's) is a DatasetError.
+
+Perturbed frames (DatasetConfig.perturbed): "keep" (default) uses them like any other; "skip" keeps
+them in the episode (a memory model still sees every frame in order) but with valid = 0.0, so they
+count in no loss or metric. Which frames "skip" drops depends on the label: with `expert_plan` the
+frames whose own tick was perturbed (their label is still the expert's plan, so "keep" is the sensible
+choice there: those states are what perturbing is for); with a driven label (`ekf_smoothed`,
+`ground_truth`) every frame whose future window holds a perturbed tick, since that label would teach
+the noise.
 
 Split: by episode, from sha256(file sha256 + split_seed) alone, so an episode keeps its split when
 files are added or removed (a copy of a file lands in the same split as the original).
@@ -49,7 +65,8 @@ from parkpilot.learning.data.index import (EGO_COLUMNS, GEARS, EpisodeIndex, Ind
                                            index_recordings)
 from parkpilot.types import CameraCalibration, EgoState, Gear, VehicleParams
 
-LABEL_SOURCES = ("ekf_smoothed", "ground_truth")
+LABEL_SOURCES = ("ekf_smoothed", "ground_truth", "expert_plan")
+PERTURBED = ("keep", "skip")
 SPLITS = ("train", "val", "all")
 _COL = {name: k for k, name in enumerate(EGO_COLUMNS)}
 
@@ -60,7 +77,8 @@ class DatasetConfig:
     future_count: int = 30
     past_step_s: float = 0.2
     past_count: int = 10
-    label_source: str = "ekf_smoothed"          # "ekf_smoothed" | "ground_truth" (module docstring)
+    label_source: str = "ekf_smoothed"          # "ekf_smoothed" | "ground_truth" | "expert_plan" (docstring)
+    perturbed: str = "keep"                     # "keep" | "skip" perturbed frames (module docstring)
     val_fraction: float = 0.25
     split_seed: int = 0
     image_size: tuple[int, int] | None = None   # (H, W) to resize to (intrinsics scaled); None: as recorded
@@ -75,6 +93,8 @@ class DatasetConfig:
         if self.label_source not in LABEL_SOURCES:
             raise ConfigError(f"expected one of {', '.join(LABEL_SOURCES)}, got {self.label_source!r}",
                               field="label_source")
+        if self.perturbed not in PERTURBED:
+            raise ConfigError(f"expected one of {', '.join(PERTURBED)}, got {self.perturbed!r}", field="perturbed")
         if not 0.0 <= self.val_fraction <= 1.0:
             raise ConfigError(f"must be in [0, 1], got {self.val_fraction}", field="val_fraction")
         if self.image_size is not None:
@@ -144,7 +164,29 @@ class _Episode:
             return self.a["gt_t"], self.a["gt_pose"]
         return self.a["track_t"], self.a["track_smooth"]
 
+    def skipped(self, source: str, step: float, count: int) -> np.ndarray:
+        """(F,) frames DatasetConfig.perturbed = "skip" drops (module docstring)."""
+        if source == "expert_plan":
+            return np.asarray(self.a["frame_perturbed"], bool)
+        pt = self.a["perturbed_t"]
+        t = self.a["frame_t"]
+        # any perturbed tick in [t, t + horizon]: the driven future holds the noise
+        return np.searchsorted(pt, t + step * count, side="right") > np.searchsorted(pt, t, side="left")
+
+    def plan_future(self, f: int, step: float, count: int) -> np.ndarray:
+        """The recorded plan resampled to t + k*step, k = 1..count (the plan starts at the car: 0 at t;
+        past its end the last point repeats)."""
+        pts = self.a["plan_points"][f].astype(float)
+        q = float(self.info["plan_step_s"]) * np.arange(0, len(pts) + 1)
+        xs, ys = np.concatenate([[0.0], pts[:, 0]]), np.concatenate([[0.0], pts[:, 1]])
+        k = step * np.arange(1, count + 1)
+        return np.stack([np.interp(k, q, xs), np.interp(k, q, ys)], axis=-1).astype(np.float32)
+
     def future(self, f: int, source: str, step: float, count: int) -> np.ndarray:
+        if source == "expert_plan" and bool(self.a["plan_ok"][f]):
+            return self.plan_future(f, step, count)
+        if source == "expert_plan":
+            source = "ekf_smoothed"      # before the first plan (module docstring)
         t_now = float(self.a["frame_t"][f])
         times, poses = self.label_track(source)
         pose_now = _pose_at(times, poses, t_now)
@@ -185,6 +227,12 @@ class ParkingDataset(torch.utils.data.Dataset):
             seen[sha] = e.info["source"]["path"]
             if split == "all" or split_of(sha, config.val_fraction, config.split_seed) == split:
                 kept.append(e)
+        if config.label_source == "expert_plan":
+            lacking = [e.info["source"]["path"] for e in kept if not e.info.get("has_expert_plan")]
+            if lacking:
+                raise DatasetError("label_source 'expert_plan' but the recording has no /planning/expert_plan "
+                                   "(recorded by the expert from schema 1.4 on); use 'ekf_smoothed'",
+                                   source=lacking[0], field="label_source")
         if config.label_source == "ground_truth":
             lacking = [e.info["source"]["path"] for e in kept if not e.info["has_ground_truth"]]
             if lacking:
@@ -203,6 +251,9 @@ class ParkingDataset(torch.utils.data.Dataset):
                                f"{first.info['camera_names']} {first.info['image_shapes']} of "
                                f"{first.info['source']['name']}; set DatasetConfig.image_size if only the sizes "
                                f"differ", source=odd.info["source"]["path"])
+        self._skip = [ep.skipped(config.label_source, config.future_step_s, config.future_count)
+                      if config.perturbed == "skip" else np.zeros(len(ep.a["frame_t"]), bool)
+                      for ep in self._episodes]
         lengths = np.array([len(ep.a["frame_t"]) for ep in self._episodes], np.int64)
         self._starts = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
 
@@ -253,6 +304,8 @@ class ParkingDataset(torch.utils.data.Dataset):
         ep = self._episodes[e]
         cfg = self.config
         a = ep.a
+        if self._skip[e][f]:               # DatasetConfig.perturbed = "skip": seen, counted nowhere
+            valid = 0.0
         ego = ep.ego_state(f)
         pose = np.array([ego.x, ego.y, ego.yaw])
         t = float(a["frame_t"][f])
@@ -323,6 +376,32 @@ class ParkingDataset(torch.utils.data.Dataset):
             return {"frames": 0, "ekf_smoothed_l2": math.nan, "ekf_raw_l2": math.nan, "per_step_l2": []}
         return {"frames": n, "ekf_smoothed_l2": float(np.mean(sm)), "ekf_raw_l2": float(np.mean(raw)),
                 "per_step_l2": [float(x) for x in np.mean(per_k, axis=0)]}
+
+    def label_difference(self, a: str, b: str, *, frames: str = "all") -> dict:
+        """Mean L2 (m) between two label sources' `target`s over this dataset's frames (`frames`: "all",
+        "perturbed" or "clean", by the frame's own tick), overall, at the last point and per step. Only
+        frames whose whole horizon lies within the recording count: past its end a driven label pads
+        with the last pose (a recording cut off by a time-out), where a plan goes on."""
+        cfg = self.config
+        d_all, n = [], 0
+        horizon = cfg.future_step_s * cfg.future_count
+        for ep in self._episodes:
+            pert = np.asarray(ep.a["frame_perturbed"], bool)
+            end = float(ep.a["track_t"][-1])
+            for f in range(len(ep.a["frame_t"])):
+                if (frames == "perturbed" and not pert[f]) or (frames == "clean" and pert[f]):
+                    continue
+                if float(ep.a["frame_t"][f]) + horizon > end + 1e-6:
+                    continue
+                la = ep.future(f, a, cfg.future_step_s, cfg.future_count)
+                lb = ep.future(f, b, cfg.future_step_s, cfg.future_count)
+                d_all.append(np.linalg.norm(la - lb, axis=-1))
+                n += 1
+        if not n:
+            return {"frames": 0, "l2": math.nan, "final_l2": math.nan, "per_step_l2": []}
+        d = np.stack(d_all)
+        return {"frames": n, "l2": float(d.mean()), "final_l2": float(d[:, -1].mean()),
+                "per_step_l2": [float(x) for x in d.mean(axis=0)]}
 
     def label_noise_l2(self) -> float:
         """Mean L2 (m) between the ekf_smoothed and ground_truth future trajectories (label_noise)."""
@@ -478,4 +557,4 @@ def as_clips(batch: dict, streams: int) -> dict:
 
 
 __all__ = ["DatasetConfig", "ParkingDataset", "ClipBatchSampler", "FirstIndex", "collate", "as_clips", "split_of",
-           "LABEL_SOURCES", "IndexStats"]
+           "LABEL_SOURCES", "PERTURBED", "IndexStats"]

@@ -33,6 +33,13 @@ Arrays (F frames, M EKF ticks, K ground-truth ticks; tracks keep yaw unwrapped s
                                           and backward (scipy.signal.filtfilt, Butterworth; zero phase,
                                           so a label is not delayed; see smooth_track)
     gt_t (K,), gt_pose (K, 3)             `ground_truth` labels (simulator recordings only; K = 0 else)
+    plan_points (F, P, 2) float32         `expert_plan` labels: the expert's timed plan recorded at the
+                                          frame's tick (/planning/expert_plan, schema 1.4), ego frame of
+                                          the frame's estimate, at k * plan_step_s (info), k = 1..P
+    plan_ok (F,) bool                     the frame's tick has a plan (False before the first plan, in
+                                          recordings older than 1.4 and of other drivers: P = 0 then)
+    frame_perturbed (F,) bool             the frame's tick was perturbed (collect --perturb)
+    perturbed_t (Q,)                      the times of every perturbed tick (for DatasetConfig.perturbed)
 """
 from __future__ import annotations
 
@@ -56,7 +63,7 @@ from parkpilot.workers import single_threaded_workers
 from parkpilot.errors import DatasetError, ParkpilotError
 from parkpilot.learning.data import describe
 
-INDEX_VERSION = 1
+INDEX_VERSION = 2                    # 2: plan_points, plan_ok, frame_perturbed, perturbed_t
 CACHE_DIRNAME = ".parkpilot-cache"
 EGO_COLUMNS = ("x", "y", "yaw", "v", "yaw_rate", "accel", "steering_wheel_angle", "wheel_angle",
                "throttle", "brake", "gear")
@@ -331,11 +338,14 @@ def index_recording(path: str | Path, cache_dir: str | Path | None = None,
     blob_tmp = blob_path.with_name(f".{blob_path.name}.{os.getpid()}.tmp")
 
     cam_topic = {codec.CAMERA_PREFIX + str(c): i for i, c in enumerate(cameras)}
-    wanted = [codec.TICK, codec.EGO, codec.GROUND_TRUTH, *cam_topic]
+    wanted = [codec.TICK, codec.EGO, codec.GROUND_TRUTH, codec.EXPERT_PLAN, *cam_topic]
     latest: list = [None] * len(cameras)
     fresh = [False] * len(cameras)
-    ego = truth = None
+    ego = truth = plan = None
     track_t, track_p, gt_t, gt_p = [], [], [], []
+    frame_plan: list = []                    # per frame: (P, 2) points or None
+    perturbed_t: list[float] = []
+    plan_step = None
     frame_t, frame_tick, frame_ego, offsets, lengths = [], [], [], [], []
     skipped_no_ekf = 0
     written = 0
@@ -351,7 +361,11 @@ def index_recording(path: str | Path, cache_dir: str | Path | None = None,
                     ego = msg.value
                 elif topic == codec.GROUND_TRUTH:
                     truth = msg.value
+                elif topic == codec.EXPERT_PLAN:
+                    plan = msg.value
                 elif topic == codec.TICK:           # written last in each tick: commit it
+                    if plan is not None and plan.perturbed:
+                        perturbed_t.append(float(msg.value.t))
                     ok = ego is not None and math.isfinite(ego.x + ego.y + ego.yaw)
                     if ok and (not track_t or ego.t > track_t[-1]):
                         track_t.append(ego.t)
@@ -365,6 +379,11 @@ def index_recording(path: str | Path, cache_dir: str | Path | None = None,
                             frame_t.append(ego.t)
                             frame_tick.append(msg.value.index)
                             frame_ego.append(_ego_row(ego))
+                            usable = plan is not None and len(plan.points) and np.isfinite(plan.points).all()
+                            frame_plan.append((plan.points, bool(plan.perturbed)) if usable else
+                                              (None, bool(plan is not None and plan.perturbed)))
+                            if usable and plan_step is None:
+                                plan_step = float(plan.step_s)
                             offs, lens = [], []
                             for frame in latest:
                                 offs.append(written)
@@ -376,7 +395,7 @@ def index_recording(path: str | Path, cache_dir: str | Path | None = None,
                         else:
                             skipped_no_ekf += 1
                         fresh = [False] * len(cameras)
-                    ego = truth = None
+                    ego = truth = plan = None
         except BaseException:
             blob.close()
             blob_tmp.unlink(missing_ok=True)
@@ -420,6 +439,7 @@ def index_recording(path: str | Path, cache_dir: str | Path | None = None,
                                              scene=scene, parked=parked, target_label=target_label)
         desc = np.stack([describe.encode_fields(f) for f in fields])
 
+        plan_points, plan_ok, frame_perturbed = _plan_arrays(frame_plan)
         ego_arr = np.asarray(frame_ego, float).reshape(-1, len(EGO_COLUMNS))
         # a null (non-finite) speed, pedal or steering value in a payload would poison every batch it
         # lands in: 0 instead, counted in the info (poses are finite: such frames were skipped above)
@@ -432,6 +452,8 @@ def index_recording(path: str | Path, cache_dir: str | Path | None = None,
             "desc": desc, "near_parked": near,
             "track_t": t_arr, "track_ekf": p_arr, "track_smooth": smooth,
             "gt_t": g_t if has_gt else np.zeros(0), "gt_pose": g_p if has_gt else np.zeros((0, 3)),
+            "plan_points": plan_points, "plan_ok": plan_ok, "frame_perturbed": frame_perturbed,
+            "perturbed_t": np.asarray(perturbed_t, float),
         }
         outcome = reader.outcome or {}
         info = {
@@ -449,6 +471,9 @@ def index_recording(path: str | Path, cache_dir: str | Path | None = None,
             "ticks": reader.ticks, "frames": len(f_t), "ekf_states": len(t_arr),
             "skipped_frames_before_ekf": skipped_no_ekf, "nonfinite_ego_values": bad_ego,
             "has_ground_truth": has_gt, "labels_from": "ground_truth" if has_gt else "estimate",
+            "has_expert_plan": bool(plan_ok.any()), "plan_step_s": plan_step,
+            "frames_without_plan": int(np.sum(~plan_ok)), "perturbed_frames": int(frame_perturbed.sum()),
+            "perturbed_ticks": len(perturbed_t),
             "label_notes": notes, "recovered": reader.recovery is not None,
         }
         np.savez(npz_path.with_name(f".{npz_path.name}.{os.getpid()}.tmp.npz"), **arrays)
@@ -464,6 +489,21 @@ def index_recording(path: str | Path, cache_dir: str | Path | None = None,
             with contextlib.suppress(OSError):
                 old.unlink()
     return info
+
+
+def _plan_arrays(frame_plan: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(F, P, 2) float32 plan points (a shorter plan padded with its last point, none: zeros), (F,) has a
+    plan, (F,) perturbed."""
+    n = max((len(p) for p, _ in frame_plan if p is not None), default=0)
+    points = np.zeros((len(frame_plan), n, 2), np.float32)
+    ok = np.zeros(len(frame_plan), bool)
+    for f, (p, _) in enumerate(frame_plan):
+        if p is None:
+            continue
+        points[f, :len(p)] = p
+        points[f, len(p):] = p[-1]
+        ok[f] = True
+    return points, ok, np.array([pert for _, pert in frame_plan], bool)
 
 
 # --- many recordings ---------------------------------------------------------------------------------
