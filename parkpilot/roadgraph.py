@@ -246,15 +246,7 @@ class RoadGraph:
         if plan[0][0] == "direct":
             return np.asarray(substring(line_a, a.s, plan[0][1]).coords), total
         _, na, path, nb = plan[0]
-        parts = [np.asarray(substring(line_a, a.s, 0.0 if na == a.u else la).coords)]
-        for n0, n1 in zip(path[:-1], path[1:]):
-            parts.append(self.edge_coords(n0, n1))
-        line_b = LineString(self.edge_coords(b.u, b.v))
-        parts.append(np.asarray(substring(line_b, 0.0 if nb == b.u else lb, b.s).coords))
-        pts = np.vstack([p for p in parts if len(p)])
-        keep = np.ones(len(pts), dtype=bool)
-        keep[1:] = np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-3
-        return pts[keep], total
+        return self._via_nodes(a, b, line_a, la, lb, na, path, nb), total
 
     def _route_directed(self, a: Location, b: Location) -> tuple[np.ndarray, float]:
         best: tuple[float, tuple] | None = None
@@ -278,6 +270,10 @@ class RoadGraph:
         if plan[0] == "direct":
             return np.asarray(substring(line_a, a.s, plan[1]).coords), total
         _, na, path, nb = plan
+        return self._via_nodes(a, b, line_a, la, lb, na, path, nb), total
+
+    def _via_nodes(self, a: Location, b: Location, line_a, la: float, lb: float, na, path, nb) -> np.ndarray:
+        """The polyline from a, off its edge at node na, along the node path to nb, onto b's edge to b."""
         parts = [np.asarray(substring(line_a, a.s, 0.0 if na == a.u else la).coords)]
         for n0, n1 in zip(path[:-1], path[1:]):
             parts.append(self.edge_coords(n0, n1))
@@ -286,7 +282,7 @@ class RoadGraph:
         pts = np.vstack([p for p in parts if len(p)])
         keep = np.ones(len(pts), dtype=bool)
         keep[1:] = np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-3
-        return pts[keep], total
+        return pts[keep]
 
     def samples(self, spacing: float = 1.0) -> list[Location]:
         """Points every `spacing` metres along every edge."""
