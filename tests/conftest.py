@@ -64,3 +64,29 @@ def drive_and_save(options, ticks: int = 90):
     s.close(save=False)
     assert r.saved
     return r
+
+
+def copy_recording_without(src, dst, drop) -> None:
+    """Copy a recording without the messages whose topic `drop(topic)` is true (raw MCAP copy: every other
+    byte of every other message, the metadata and the JPEGs stay exactly as they were)."""
+    from mcap.reader import make_reader
+
+    from parkpilot.recording.container import LIBRARY, new_mcap_writer
+    with open(src, "rb") as f, open(dst, "wb") as out:
+        reader = make_reader(f)
+        writer = new_mcap_writer(out)
+        writer.start(profile="", library=LIBRARY)
+        for m in reader.iter_metadata():
+            writer.add_metadata(m.name, dict(m.metadata))
+        schemas, channels = {}, {}
+        for schema, channel, msg in reader.iter_messages(log_time_order=False):
+            if drop(channel.topic):
+                continue
+            if channel.id not in channels:
+                if schema.id not in schemas:
+                    schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
+                                                               schemas[schema.id], dict(channel.metadata))
+            writer.add_message(channels[channel.id], log_time=msg.log_time, data=msg.data,
+                               publish_time=msg.publish_time, sequence=msg.sequence)
+        writer.finish()

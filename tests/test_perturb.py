@@ -239,30 +239,11 @@ def test_perturbed_frames_can_be_kept_or_skipped(runs):
 
 def test_expert_plan_labels_need_recordings_that_have_them(tmp_path, learning_recordings):
     """A recording without /planning/expert_plan (older than 1.4) is a one-line DatasetError."""
-    from mcap.reader import make_reader
-
     from parkpilot.errors import DatasetError
     from parkpilot.learning.data.dataset import DatasetConfig, ParkingDataset
-    from parkpilot.recording.container import LIBRARY, new_mcap_writer
+    from tests.conftest import copy_recording_without
     src, dst = learning_recordings[0], tmp_path / "old.mcap"
-    with open(src, "rb") as f, open(dst, "wb") as out:
-        reader = make_reader(f)
-        writer = new_mcap_writer(out)
-        writer.start(profile="", library=LIBRARY)
-        for m in reader.iter_metadata():
-            writer.add_metadata(m.name, dict(m.metadata))
-        schemas, channels = {}, {}
-        for schema, channel, msg in reader.iter_messages(log_time_order=False):
-            if channel.topic == codec.EXPERT_PLAN:
-                continue
-            if channel.id not in channels:
-                if schema.id not in schemas:
-                    schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
-                                                               schemas[schema.id], dict(channel.metadata))
-            writer.add_message(channels[channel.id], log_time=msg.log_time, data=msg.data,
-                               publish_time=msg.publish_time, sequence=msg.sequence)
-        writer.finish()
+    copy_recording_without(src, dst, lambda topic: topic == codec.EXPERT_PLAN)
     assert all(t.expert_plan is None and not t.perturbed for t in EpisodeReader(dst).iter_ticks(decode_images=False))
     ParkingDataset([dst], DatasetConfig(), split="all", workers=1, progress=False)      # the others still work
     with pytest.raises(DatasetError, match="expert_plan"):
