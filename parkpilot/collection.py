@@ -31,10 +31,11 @@ from parkpilot.types import VehicleParams
 
 if TYPE_CHECKING:
     from parkpilot.backends import BackendConfig
+    from parkpilot.drivers.dagger import DaggerConfig
     from parkpilot.drivers.policy import PolicyConfig
 
 RANGES = ("short", "long", "mixed")
-DRIVERS = ("expert", "policy")
+DRIVERS = ("expert", "policy", "dagger")
 VEHICLES = ("sim", "sim-can")
 CAN_LOG_FORMATS = ("asc", "blf", "log")
 PLANNING_FAILURE = "planning_failure"
@@ -67,6 +68,8 @@ class CollectConfig:
     perturb: float = 0.0
     # Slot kinds a target may have (scene.SLOT_KINDS: regular, narrow, disabled, ev); empty: any slot.
     target_kinds: tuple[str, ...] = ()
+    # driver "dagger" (parkpilot dagger): the policy (`policy`) drives, the expert labels, mixed by beta
+    dagger: DaggerConfig | None = None
 
     def __post_init__(self):
         if self.range not in RANGES:
@@ -82,8 +85,8 @@ class CollectConfig:
         if self.can_log and (self.can_log not in CAN_LOG_FORMATS or self.vehicle != "sim-can"):
             raise ConfigError(f"expected one of {', '.join(CAN_LOG_FORMATS)} with vehicle sim-can, got "
                               f"{self.can_log!r}", field="can_log")
-        if self.driver == "policy" and (self.policy is None or not self.policy.checkpoint):
-            raise ConfigError("the policy driver needs a PolicyConfig with its checkpoint", field="policy")
+        if self.driver in ("policy", "dagger") and (self.policy is None or not self.policy.checkpoint):
+            raise ConfigError(f"the {self.driver} driver needs a PolicyConfig with its checkpoint", field="policy")
         if isinstance(self.perturb, bool) or not isinstance(self.perturb, (int, float)) \
                 or not (math.isfinite(self.perturb) and self.perturb >= 0):
             raise ConfigError(f"SIGMA must be a finite number >= 0, got {self.perturb!r}", field="perturb")
@@ -157,6 +160,9 @@ def resolved_config(config: CollectConfig) -> dict:
     from parkpilot.drivers.expert import ExpertConfig
     from parkpilot.drivers.planning import PlannerConfig
     expert = ExpertConfig(park=config.park)
+    if config.driver == "dagger":        # the labelling expert replans more often (drivers/dagger.py)
+        from parkpilot.drivers.dagger import DaggerConfig
+        expert = ExpertConfig(park=config.park, max_replans=(config.dagger or DaggerConfig()).max_replans)
     collect = to_dict(config)
     if config.driver == "expert":        # as before the policy driver existed (--resume compares it)
         for key in ("driver", "policy", "end_still_s"):
@@ -237,12 +243,20 @@ def episode_stack(config: CollectConfig, scene, episode, params: VehicleParams, 
     """The stack `config` drives `episode` with (`cameras`: the car's calibrations, for the policy)."""
     from parkpilot.estimation import Ekf
     from parkpilot.safety.supervisor import Supervisor
-    if config.driver == "policy":
+    from parkpilot.drivers.expert import ExpertConfig, ExpertDriver
+    if config.driver in ("policy", "dagger"):
         from parkpilot.drivers.policy import PolicyDriver
         policy = PolicyDriver.from_checkpoint(config.policy.checkpoint, episode.target, cameras, params,
                                               config.policy)
-        return EpisodeStack(Ekf(params), policy, Supervisor(params=params), policy=policy)
-    from parkpilot.drivers.expert import ExpertConfig, ExpertDriver
+        if config.driver == "policy":
+            return EpisodeStack(Ekf(params), policy, Supervisor(params=params), policy=policy)
+        # DAgger: the policy drives (the episode ends as a policy episode does), the expert labels
+        from parkpilot.drivers.dagger import DaggerConfig, DaggerDriver
+        dcfg = config.dagger or DaggerConfig()
+        expert = ExpertDriver.for_episode(scene, episode, params,
+                                          ExpertConfig(park=config.park, max_replans=dcfg.max_replans))
+        return EpisodeStack(Ekf(params), DaggerDriver(expert, policy, episode.seed, dcfg),
+                            Supervisor(params=params), policy=policy)
     from parkpilot.drivers.perturb import PerturbedExpert
     expert = ExpertDriver.for_episode(scene, episode, params, ExpertConfig(park=config.park))
     # The loop drives the wrapper: it records the expert's timed plan every tick and, with --perturb,
@@ -291,6 +305,8 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
         if policy is not None:
             from parkpilot.config import to_dict
             extra["policy"] = to_dict(config.policy)
+        if config.driver == "dagger":
+            extra["dagger"] = to_dict(config.dagger) if config.dagger is not None else {}
         meta = sim_episode_metadata(scene, episode, driver=auto.name, params=params, cameras=vehicle.cameras,
                                     sim_vehicle_config=vehicle.config, extra=extra)
         writer = EpisodeWriter(path, meta)
@@ -389,6 +405,8 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
             "events": [f"{t:.2f}: {e}" for t, e in expert.events][:50] if expert is not None else [],
             "plan": plan.info if plan is not None else None, "driver": auto.name,
             "supervisor": {"events": kinds, "first_events": sup_events, "engaged_s": round(engaged_s, 2)}}
+    if config.driver == "dagger":
+        info["dagger"] = auto.summary()
     if config.perturb and expert is not None:
         info["perturbation"] = {"sigma": config.perturb, "bursts": auto.bursts,
                                 "perturbed_ticks": auto.perturbed_ticks}

@@ -76,7 +76,9 @@ class PipelineConfig:
 
 @dataclass(frozen=True)
 class PipelineFile:
-    pipeline: PipelineConfig = PipelineConfig()
+    # a factory, not a default instance: validating one imports torch (ship.SCHEMES), which would cost
+    # every `parkpilot` command 4 s of start-up
+    pipeline: PipelineConfig = dataclasses.field(default_factory=PipelineConfig)
 
 
 def load_pipeline_config(path: str | Path) -> PipelineConfig:
@@ -172,10 +174,7 @@ class Pipeline:
     def _train(self) -> dict:
         c = self.config
         train_dir, last = self.out / "train", self.out / "train" / "last"
-        spent = 0.0
-        if (last / "train_state.json").exists():
-            spent = json.loads((last / "train_state.json").read_text()).get("progress", {}).get("elapsed_s", 0.0) / 60
-        remaining = c.train_minutes - spent
+        remaining = minutes_left(train_dir, c.train_minutes)
         if remaining > 0.05:
             args = ["train", "--data", str(self.out / "data"), "--out", str(train_dir),
                     "--max-minutes", f"{remaining:.2f}"]
@@ -184,26 +183,13 @@ class Pipeline:
                 args += ["--max-steps", str(c.max_steps)]
             if not self.progress:
                 args.append("--quiet")
-            if c.train_processes > 1:
-                cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone",
-                       "--nproc_per_node", str(c.train_processes), "-m", "parkpilot", *args]
-                code = subprocess.run(cmd).returncode
-                if code != 0:
-                    raise ConfigError(f"training exited with code {code} (its output is above); run "
-                                      f"the pipeline again to resume it", field="train")
-            else:
-                from parkpilot.cli import main
-                code = main(args)
-                if code != 0:
-                    raise ConfigError(f"training exited with code {code}", field="train")
+            run_train(args, c.train_processes)
         prov = json.loads((self._trained() / "provenance.json").read_text())
         return {"steps": prov.get("steps"), "train_minutes": prov.get("train_minutes"),
                 "figures": prov.get("figures")}
 
     def _trained(self) -> Path:
-        """The checkpoint to ship: best validation L2, or the last one when the run had no validation split."""
-        best = self.out / "train" / "best"
-        return best if (best / "provenance.json").exists() else self.out / "train" / "last"
+        return trained_checkpoint(self.out / "train")
 
     def _ship(self) -> dict:
         from parkpilot.learning.ship import ship
@@ -212,7 +198,6 @@ class Pipeline:
         return {"bytes": size}
 
     def _eval(self) -> dict:
-        from parkpilot.cli import main
         c = self.config
         figures = {}
         for who in ("model", "expert"):
@@ -221,27 +206,10 @@ class Pipeline:
                 continue
             for rng in RANGES:
                 name = f"{'eval' if who == 'model' else 'expert'}_{rng}"
-                folder = self.out / name
-                summary_file = folder / "summary.json"
-                if not summary_file.exists():
-                    if folder.exists():
-                        shutil.rmtree(folder)          # cut short: evaluations are rerun, not resumed
-                    args = ["eval", "--range", rng, "--episodes", str(episodes), "--seed", str(c.eval_seed),
-                            "--workers", str(c.workers), "--scene", str(resolve(c.scene)), "--out", str(folder)]
-                    if who == "model":
-                        args += ["--model", str(self.out / "model"), "--planner-latency", str(c.planner_latency_s)]
-                    else:
-                        args += ["--expert", "--no-cameras", "--no-record"]
-                    if c.eval_timeout_s > 0:
-                        args += ["--timeout", str(c.eval_timeout_s)]
-                    if not self.progress:
-                        args.append("--quiet")
-                    code = main(args)
-                    if code != 0:
-                        raise ConfigError(f"evaluation {name} exited with code {code}", field="eval")
-                s = json.loads(summary_file.read_text())
-                figures[name] = {k: s.get(k) for k in ("episodes", "tsr", "tfr", "ntr", "cr", "other_rate",
-                                                        "ape_m", "aoe_deg", "aot_s")}
+                figures[name] = evaluate(self.out / name, rng, episodes, seed=c.eval_seed, workers=c.workers,
+                                         scene=c.scene, model=self.out / "model" if who == "model" else None,
+                                         planner_latency_s=c.planner_latency_s, timeout_s=c.eval_timeout_s,
+                                         progress=self.progress)
         from parkpilot.learning.ship import add_figures
         add_figures(self.out / "model", {k: v for k, v in figures.items() if k.startswith("eval_")})
         return {"figures": figures}
@@ -251,3 +219,66 @@ class Pipeline:
         path = write_report(self.out, self.config, self.state)
         return {"report": str(path)}
 
+
+
+# --- the stages' sub-commands, shared with `parkpilot dagger` (parkpilot/dagger.py) ------------------------
+
+FIGURES = ("episodes", "tsr", "tfr", "ntr", "cr", "other_rate", "ape_m", "aoe_deg", "aot_s")
+
+
+def minutes_left(train_dir: Path, minutes: float) -> float:
+    """What is left of a wall-time budget of `minutes` for the run in `train_dir`, over all its attempts."""
+    state = train_dir / "last" / "train_state.json"
+    spent = json.loads(state.read_text()).get("progress", {}).get("elapsed_s", 0.0) / 60 if state.exists() else 0.0
+    return minutes - spent
+
+
+def trained_checkpoint(train_dir: Path) -> Path:
+    """A run's result: its best validation L2, or its last checkpoint when it had no validation split."""
+    best = train_dir / "best"
+    return best if (best / "provenance.json").exists() else train_dir / "last"
+
+
+def run_train(args: list[str], processes: int) -> None:
+    """`parkpilot train ARGS`: in this process (processes = 1) or under torchrun with that many
+    DistributedDataParallel processes. Raises ConfigError (one line) when it fails."""
+    if processes > 1:
+        cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(processes),
+               "-m", "parkpilot", *args]
+        code = subprocess.run(cmd).returncode
+        if code != 0:
+            raise ConfigError(f"training exited with code {code} (its output is above); run the same command "
+                              f"again to resume it", field="train")
+        return
+    from parkpilot.cli import main
+    code = main(args)
+    if code != 0:
+        raise ConfigError(f"training exited with code {code}", field="train")
+
+
+def evaluate(folder: Path, rng: str, episodes: int, *, seed: int, workers: int, scene: str,
+             model: Path | None, planner_latency_s: float, timeout_s: float = 0.0, hide_past: bool = False,
+             progress: bool = True) -> dict:
+    """`parkpilot eval` into `folder` (the model, or the expert without cameras when `model` is None);
+    its summary's figures. A folder without a summary (cut short) is evaluated again from scratch."""
+    from parkpilot.cli import main
+    summary_file = folder / "summary.json"
+    if not summary_file.exists():
+        if folder.exists():
+            shutil.rmtree(folder)          # cut short: evaluations are rerun, not resumed
+        args = ["eval", "--range", rng, "--episodes", str(episodes), "--seed", str(seed), "--workers", str(workers),
+                "--scene", str(resolve(scene)), "--out", str(folder)]
+        if model is not None:
+            args += ["--model", str(model), "--planner-latency", str(planner_latency_s)]
+            args += ["--hide-past"] if hide_past else []
+        else:
+            args += ["--expert", "--no-cameras", "--no-record"]
+        if timeout_s > 0:
+            args += ["--timeout", str(timeout_s)]
+        if not progress:
+            args.append("--quiet")
+        code = main(args)
+        if code != 0:
+            raise ConfigError(f"evaluation {folder.name} exited with code {code}", field="eval")
+    s = json.loads(summary_file.read_text())
+    return {k: s.get(k) for k in FIGURES}

@@ -31,6 +31,9 @@ def register(sub) -> None:
     p.add_argument("--llm", default=None, metavar="PATH",
                    help="local pretrained Qwen2 folder (weights + tokenizer), e.g. Qwen2.5-0.5B")
     p.add_argument("--max-steps", type=int, default=None, help="override train.max_steps")
+    p.add_argument("--label-source", choices=("ekf_smoothed", "ground_truth", "expert_plan"), default=None,
+                   help="override data.label_source (also over an --init-from checkpoint's): expert_plan for "
+                        "perturbed demonstrations and DAgger rollouts")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the final figures as one JSON object (last line)")
     p.set_defaults(func=run)
@@ -45,8 +48,9 @@ def run(args) -> int:
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise ConfigError(f"expected a positive number of minutes, got {args.max_minutes}", field="--max-minutes")
     if args.resume:
-        if args.config or args.llm:
-            raise ConfigError("--resume continues with the run's own config; drop --config/--llm", field="--resume")
+        if args.config or args.llm or args.label_source:
+            raise ConfigError("--resume continues with the run's own config; drop --config/--llm/--label-source",
+                              field="--resume")
         cfg = None
     else:
         cfg = load_run_config(args.config or DEFAULT_CONFIG)
@@ -59,7 +63,7 @@ def run(args) -> int:
     if not args.data:
         raise ConfigError("give the recordings to train on", field="--data")
     result = train(cfg, args.data, args.out, resume=args.resume, max_minutes=args.max_minutes, llm=args.llm,
-                   init_from=args.init_from, progress=not args.quiet)
+                   init_from=args.init_from, label_source=args.label_source, progress=not args.quiet)
     if args.json:
         print(json.dumps(result, default=str))
     return 0

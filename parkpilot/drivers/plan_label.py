@@ -59,6 +59,7 @@ class PlanLabeler:
         self._plan = None
         self._idx = 0
         self.to_stop = math.inf          # along the path from the car to its next cusp or its end, m
+        self.offset_m = 0.0              # from the car to its nearest point of the path, m
 
     def future(self, plan, ego) -> np.ndarray:
         path = plan.path
@@ -68,6 +69,7 @@ class PlanLabeler:
             lo, hi = max(self._idx - 20, 0), min(self._idx + 200, len(path))
             self._idx = path.nearest(ego.x, ego.y, lo, hi)
         s = path.s
+        self.offset_m = float(math.hypot(ego.x - path.xy[self._idx, 0], ego.y - path.xy[self._idx, 1]))
         nxt = [int(k) for k in path.cusps if k > self._idx]
         self.to_stop = float(s[nxt[0] if nxt else len(path) - 1] - s[self._idx])
         return timed_future(path.xy, np.asarray(plan.speeds, float), path.cusps, self._idx,

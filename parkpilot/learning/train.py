@@ -123,12 +123,13 @@ def _detach(memory):
 
 def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = False,
           max_minutes: float | None = None, llm: str | None = None, init_from: str | Path | None = None,
-          progress: bool = True, log=print) -> dict:
+          label_source: str | None = None, progress: bool = True, log=print) -> dict:
     """Train; returns the figures of the last validation (also in provenance.json).
 
     `init_from`: a new run that starts from a checkpoint's weights (fine-tuning, a warm restart of the
     schedule, DAgger rounds): the model and data sections come from that checkpoint (the weights and
-    labels must fit), the train section from `run`; the optimizer and schedule start afresh."""
+    labels must fit), the train section from `run`; the optimizer and schedule start afresh.
+    `label_source`: overrides data.label_source (of `run`, or of the `init_from` checkpoint)."""
     rank, world, device = _dist_info()
     out = Path(out)
     last_dir = out / LAST
@@ -154,6 +155,8 @@ def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = Fa
         if llm:
             cfg = dataclasses.replace(cfg, model=dataclasses.replace(
                 cfg.model, language=dataclasses.replace(cfg.model.language, pretrained=str(llm))))
+        if label_source:
+            cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, label_source=label_source))
     tc = cfg.train
     torch.manual_seed(tc.seed + rank)
     np.random.seed(tc.seed + rank)

@@ -24,8 +24,9 @@ the car's offset from it closing), resampled in time to the same points, in the 
 estimate (the one the expert planned from). It is the label for perturbed demonstrations
 (collect --perturb): at a perturbed state it says where the expert would take the car, where the driven
 future says where the noise took it. Frames before the expert's first plan (it waits for the EKF to
-settle, the car standing) take the `ekf_smoothed` label; a recording without any plan (older than 1.4,
-or not the expert's) is a DatasetError.
+settle, the car standing) take the `ekf_smoothed` label; frames after it without a plan (a DAgger
+rollout where the expert could not plan, drivers/dagger.py) get valid = 0.0; a recording without any
+plan (older than 1.4, or not the expert's) is a DatasetError.
 
 Perturbed frames (DatasetConfig.perturbed): "keep" (default) uses them like any other; "skip" keeps
 them in the episode (a memory model still sees every frame in order) but with valid = 0.0, so they
@@ -164,6 +165,16 @@ class _Episode:
             return self.a["gt_t"], self.a["gt_pose"]
         return self.a["track_t"], self.a["track_smooth"]
 
+    def unlabelled(self) -> np.ndarray:
+        """(F,) frames after the expert's first plan that have none: the expert could not plan from that
+        state (a DAgger rollout, drivers/dagger.py). With `expert_plan` they get no loss: the fallback,
+        the driven future, would teach the policy its own mistakes."""
+        ok = np.asarray(self.a["plan_ok"], bool)
+        first = int(np.argmax(ok)) if ok.any() else len(ok)
+        out = ~ok
+        out[:first] = False
+        return out
+
     def skipped(self, source: str, step: float, count: int) -> np.ndarray:
         """(F,) frames DatasetConfig.perturbed = "skip" drops (module docstring)."""
         if source == "expert_plan":
@@ -254,6 +265,8 @@ class ParkingDataset(torch.utils.data.Dataset):
         self._skip = [ep.skipped(config.label_source, config.future_step_s, config.future_count)
                       if config.perturbed == "skip" else np.zeros(len(ep.a["frame_t"]), bool)
                       for ep in self._episodes]
+        if config.label_source == "expert_plan":
+            self._skip = [skip | ep.unlabelled() for skip, ep in zip(self._skip, self._episodes)]
         lengths = np.array([len(ep.a["frame_t"]) for ep in self._episodes], np.int64)
         self._starts = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
 
@@ -304,7 +317,7 @@ class ParkingDataset(torch.utils.data.Dataset):
         ep = self._episodes[e]
         cfg = self.config
         a = ep.a
-        if self._skip[e][f]:               # DatasetConfig.perturbed = "skip": seen, counted nowhere
+        if self._skip[e][f]:               # perturbed = "skip", or no expert label: seen, counted nowhere
             valid = 0.0
         ego = ep.ego_state(f)
         pose = np.array([ego.x, ego.y, ego.yaw])
