@@ -29,11 +29,15 @@ policy: $(STAMP)
 	$(VENV)/bin/parkpilot pipeline --config configs/pipeline.toml --out $(POLICY_OUT)
 
 # First the safety package alone, with 100 % branch coverage enforced (fast; coverage data kept in .venv),
-# then the whole suite once, without coverage.
+# then the rest of the suite without coverage, in TEST_WORKERS processes (pytest-xdist; a test file stays in
+# one process, so its module fixtures are built once and its tests run in file order).
+TEST_WORKERS ?= 2
+SAFETY_TESTS := tests/test_supervisor*.py tests/test_safety*.py
 test: $(STAMP)
-	COVERAGE_FILE=$(VENV)/.coverage $(PY) -m pytest -q -p no:cacheprovider tests/test_supervisor*.py \
-	  tests/test_safety*.py --cov=parkpilot.safety --cov-branch --cov-report=term-missing --cov-fail-under=100
-	$(PY) -m pytest -q -m "not slow"
+	COVERAGE_FILE=$(VENV)/.coverage $(PY) -m pytest -q -p no:cacheprovider $(SAFETY_TESTS) \
+	  --cov=parkpilot.safety --cov-branch --cov-report=term-missing --cov-fail-under=100
+	$(PY) -m pytest -q -p no:cacheprovider -m "not slow" -n $(TEST_WORKERS) --dist loadfile \
+	  $(addprefix --ignore-glob=,$(SAFETY_TESTS))
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow

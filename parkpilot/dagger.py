@@ -29,6 +29,7 @@ from pathlib import Path
 from parkpilot.config import to_dict
 from parkpilot.errors import ConfigError
 from parkpilot.pipeline import FIGURES, evaluate, minutes_left, resolve, run_train, trained_checkpoint
+from parkpilot.run_state import RunState
 
 STATE_FILE = "dagger.json"
 RANGES = ("short", "long", "mixed")
@@ -88,30 +89,14 @@ class Dagger:
 
     # --- bookkeeping ----------------------------------------------------------------------------------
     def _load_state(self) -> dict:
-        wanted = to_dict(self.config)
-        if not self.state_path.exists():
-            if self.out.is_dir() and any(self.out.iterdir()):
-                raise ConfigError("the folder is not empty and holds no DAgger run; choose another --out",
-                                  source=str(self.out), field="--out")
-            return {"config": wanted, "rounds": {}}
-        try:
-            state = json.loads(self.state_path.read_text())
-            if not isinstance(state.get("rounds"), dict):
-                raise ValueError("no rounds")
-        except (OSError, ValueError, AttributeError) as exc:
-            raise ConfigError(f"cannot read it ({exc})", source=str(self.state_path)) from None
-        if state.get("config") != wanted:
-            old = state.get("config") or {}
-            diff = sorted(k for k in set(wanted) | set(old) if wanted.get(k) != old.get(k))
-            raise ConfigError(f"this run was started with other options (differs in {', '.join(diff)}); give the "
-                              f"same options or another --out", source=str(self.state_path))
-        return state
+        self._file = RunState(self.state_path, to_dict(self.config), empty={"rounds": {}},
+                              owns=lambda name: name.startswith("round_") or name in (
+                                  STATE_FILE, STATE_FILE + ".tmp", "dagger.md", "dagger.png"),
+                              hint="give the same options or another --out")
+        return self._file.load()
 
     def _save(self) -> None:
-        self.out.mkdir(parents=True, exist_ok=True)
-        tmp = self.state_path.with_name(STATE_FILE + ".tmp")
-        tmp.write_text(json.dumps(self.state, indent=2, sort_keys=True) + "\n")
-        tmp.replace(self.state_path)
+        self._file.save(self.state)
 
     def _step(self, r: int, name: str, fn) -> dict:
         entry = self.state["rounds"].setdefault(str(r), {})
@@ -177,8 +162,9 @@ class Dagger:
             if (train_dir / "last").exists():
                 args += ["--resume"]
             else:
+                # the schedule anneals over the round's budget, whatever the config planned
                 args += ["--config", str(resolve(c.train_config)), "--init-from", str(self.policy(r - 1)),
-                         "--label-source", "expert_plan"]
+                         "--label-source", "expert_plan", "--planned-minutes", f"{c.train_minutes:g}"]
                 args += ["--max-steps", str(c.max_steps)] if c.max_steps else []
             if not self.progress:
                 args.append("--quiet")

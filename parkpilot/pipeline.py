@@ -29,6 +29,7 @@ from pathlib import Path
 
 from parkpilot.config import load_toml, to_dict
 from parkpilot.errors import ConfigError
+from parkpilot.run_state import RunState
 
 STAGES = ("collect", "train", "ship", "eval", "report")
 STATE_FILE = "pipeline.json"
@@ -108,31 +109,12 @@ class Pipeline:
     # --- bookkeeping ----------------------------------------------------------------------------------
 
     def _load_state(self) -> dict:
-        wanted = to_dict(self.config)
-        if not self.state_path.exists():
-            foreign = sorted(p.name for p in self.out.iterdir() if not _ours(p.name)) if self.out.is_dir() else []
-            if foreign:
-                raise ConfigError(f"the folder holds {foreign[0]!r}, which is not a pipeline stage's; choose "
-                                  f"another --out", source=str(self.out), field="--out")
-            return {"config": wanted, "stages": {}}
-        try:
-            state = json.loads(self.state_path.read_text())
-            if not isinstance(state.get("stages"), dict):
-                raise ValueError("no stages")
-        except (OSError, ValueError, AttributeError) as exc:
-            raise ConfigError(f"cannot read it ({exc})", source=str(self.state_path)) from None
-        if state.get("config") != wanted:
-            diff = sorted(k for k in set(wanted) | set(state.get("config") or {})
-                          if wanted.get(k) != (state.get("config") or {}).get(k))
-            raise ConfigError(f"this run was started with another configuration (differs in {', '.join(diff)}); "
-                              f"give the same --config or another --out", source=str(self.state_path))
-        return state
+        self._file = RunState(self.state_path, to_dict(self.config), empty={"stages": {}}, owns=_ours,
+                              hint="give the same --config or another --out")
+        return self._file.load()
 
     def _save(self) -> None:
-        self.out.mkdir(parents=True, exist_ok=True)
-        tmp = self.state_path.with_name(STATE_FILE + ".tmp")
-        tmp.write_text(json.dumps(self.state, indent=2, sort_keys=True) + "\n")
-        tmp.replace(self.state_path)
+        self._file.save(self.state)
 
     def done(self, stage: str) -> bool:
         return bool(self.state["stages"].get(stage, {}).get("done"))

@@ -133,9 +133,8 @@ def test_frames_the_expert_could_not_label_get_no_loss(tmp_path, tiny_checkpoint
     ok = np.asarray(ep.a["plan_ok"], bool)
     first = int(np.argmax(ok))
     valid = np.array([float(ds[i]["valid"]) for i in range(len(ds))])
-    assert (~ok[first:]).any()
-    assert np.all(valid[first:][~ok[first:]] == 0.0) and np.all(valid[first:][ok[first:]] == 1.0)
-    assert np.all(valid[:first] == 1.0)           # before the expert's first plan: the smoothed-track label
+    assert first > 0 and (~ok[first:]).any()      # before the expert's first plan, and after it
+    assert np.all(valid[~ok] == 0.0) and np.all(valid[ok] == 1.0)
 
 
 # --- parkpilot dagger, end to end -------------------------------------------------------------------

@@ -223,10 +223,13 @@ def test_perturbed_frames_can_be_kept_or_skipped(runs):
     ep = keep.episodes()[0]
     assert ep["perturbed_frames"] > 0 and ep["perturbed_ticks"] == EpisodeReader(perturbed.file).outcome[
         "perturbation"]["perturbed_ticks"]
-    assert all(keep[i]["valid"] == 1.0 for i in range(len(keep)))
+    # the frames before the expert's first plan (the EKF settling) have no label: no loss for them
+    assert 0 < ep["frames_without_plan"] < 20
+    assert sum(float(keep[i]["valid"]) == 0.0 for i in range(len(keep))) == ep["frames_without_plan"]
     skip = ParkingDataset([folder], DatasetConfig(label_source="expert_plan", perturbed="skip"), split="all",
                           workers=1, progress=False)
-    assert sum(float(skip[i]["valid"]) == 0.0 for i in range(len(skip))) == ep["perturbed_frames"]
+    assert sum(float(skip[i]["valid"]) == 0.0 for i in range(len(skip))) == \
+        ep["perturbed_frames"] + ep["frames_without_plan"]
     # a driven label skips every frame whose 6 s future holds a burst: more than the bursts' own frames
     driven = ParkingDataset([folder], DatasetConfig(perturbed="skip"), split="all", workers=1, progress=False)
     assert sum(float(driven[i]["valid"]) == 0.0 for i in range(len(driven))) > 3 * ep["perturbed_frames"]

@@ -31,6 +31,8 @@ def register(sub) -> None:
     p.add_argument("--llm", default=None, metavar="PATH",
                    help="local pretrained Qwen2 folder (weights + tokenizer), e.g. Qwen2.5-0.5B")
     p.add_argument("--max-steps", type=int, default=None, help="override train.max_steps")
+    p.add_argument("--planned-minutes", type=float, default=None, metavar="M",
+                   help="override train.planned_minutes: the cosine schedule anneals over M minutes of wall time")
     p.add_argument("--label-source", choices=("ekf_smoothed", "ground_truth", "expert_plan"), default=None,
                    help="override data.label_source (also over an --init-from checkpoint's): expert_plan for "
                         "perturbed demonstrations and DAgger rollouts")
@@ -48,9 +50,9 @@ def run(args) -> int:
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise ConfigError(f"expected a positive number of minutes, got {args.max_minutes}", field="--max-minutes")
     if args.resume:
-        if args.config or args.llm or args.label_source:
-            raise ConfigError("--resume continues with the run's own config; drop --config/--llm/--label-source",
-                              field="--resume")
+        if args.config or args.llm or args.label_source or args.planned_minutes is not None:
+            raise ConfigError("--resume continues with the run's own config; drop --config/--llm/--label-source/"
+                              "--planned-minutes", field="--resume")
         cfg = None
     else:
         cfg = load_run_config(args.config or DEFAULT_CONFIG)
@@ -59,6 +61,8 @@ def run(args) -> int:
             tc = dataclasses.replace(tc, seed=args.seed)
         if args.max_steps is not None:
             tc = dataclasses.replace(tc, max_steps=args.max_steps)
+        if args.planned_minutes is not None:
+            tc = dataclasses.replace(tc, planned_minutes=args.planned_minutes)
         cfg = dataclasses.replace(cfg, train=tc)
     if not args.data:
         raise ConfigError("give the recordings to train on", field="--data")

@@ -23,10 +23,14 @@ trajectory as that source sees it; `label_noise()` measures how far the two are 
 the car's offset from it closing), resampled in time to the same points, in the frame of the frame's EKF
 estimate (the one the expert planned from). It is the label for perturbed demonstrations
 (collect --perturb): at a perturbed state it says where the expert would take the car, where the driven
-future says where the noise took it. Frames before the expert's first plan (it waits for the EKF to
-settle, the car standing) take the `ekf_smoothed` label; frames after it without a plan (a DAgger
-rollout where the expert could not plan, drivers/dagger.py) get valid = 0.0; a recording without any
-plan (older than 1.4, or not the expert's) is a DatasetError.
+future says where the noise took it. Frames without a plan get valid = 0.0 (no loss, no metric; the
+model still sees them in order): before the expert's first plan the car stands while the expert waits
+for the EKF to settle, and that driven future ("stand, then go") teaches a policy that replans every
+0.1 s from a standing car to wait forever (the policy is engaged only once the estimate is good, so it
+never needs that wait); in a DAgger rollout (drivers/dagger.py) the driven future is the policy's own,
+and after the first plan a missing one is a state the expert could not plan from. Their `target` is
+the `ekf_smoothed` future, for the record only. A recording without any plan (older than 1.4, or not
+the expert's) is a DatasetError.
 
 Perturbed frames (DatasetConfig.perturbed): "keep" (default) uses them like any other; "skip" keeps
 them in the episode (a memory model still sees every frame in order) but with valid = 0.0, so they
@@ -166,14 +170,8 @@ class _Episode:
         return self.a["track_t"], self.a["track_smooth"]
 
     def unlabelled(self) -> np.ndarray:
-        """(F,) frames after the expert's first plan that have none: the expert could not plan from that
-        state (a DAgger rollout, drivers/dagger.py). With `expert_plan` they get no loss: the fallback,
-        the driven future, would teach the policy its own mistakes."""
-        ok = np.asarray(self.a["plan_ok"], bool)
-        first = int(np.argmax(ok)) if ok.any() else len(ok)
-        out = ~ok
-        out[:first] = False
-        return out
+        """(F,) frames without an expert plan: with `expert_plan` they get no loss (module docstring)."""
+        return ~np.asarray(self.a["plan_ok"], bool)
 
     def skipped(self, source: str, step: float, count: int) -> np.ndarray:
         """(F,) frames DatasetConfig.perturbed = "skip" drops (module docstring)."""
@@ -197,7 +195,7 @@ class _Episode:
         if source == "expert_plan" and bool(self.a["plan_ok"][f]):
             return self.plan_future(f, step, count)
         if source == "expert_plan":
-            source = "ekf_smoothed"      # before the first plan (module docstring)
+            source = "ekf_smoothed"      # no plan: valid = 0.0, this target is not trained on (docstring)
         t_now = float(self.a["frame_t"][f])
         times, poses = self.label_track(source)
         pose_now = _pose_at(times, poses, t_now)
