@@ -89,7 +89,9 @@ class Dagger:
 
     # --- bookkeeping ----------------------------------------------------------------------------------
     def _load_state(self) -> dict:
-        self._file = RunState(self.state_path, to_dict(self.config), empty={"rounds": {}},
+        # --rounds may grow: a finished run given more rounds goes on with the next one
+        options = {k: v for k, v in to_dict(self.config).items() if k != "rounds"}
+        self._file = RunState(self.state_path, options, empty={"rounds": {}},
                               owns=lambda name: name.startswith("round_") or name in (
                                   STATE_FILE, STATE_FILE + ".tmp", "dagger.md", "dagger.png"),
                               hint="give the same options or another --out")
@@ -131,6 +133,7 @@ class Dagger:
         from parkpilot.drivers.dagger import DaggerConfig
         from parkpilot.drivers.policy import PolicyConfig
         from parkpilot.evaluation.outcome import JudgeConfig
+        from parkpilot.recording import EpisodeReader
         c = self.config
         out = self.out / f"round_{r}" / "rollouts"
         config = CollectConfig(
@@ -142,7 +145,6 @@ class Dagger:
             dagger=DaggerConfig(beta=c.beta_of(r)))
         results, _ = collect(config, progress=self.progress, log=True, resume=(out / "collect_config.toml").exists())
         labelled = unlabelled = 0
-        from parkpilot.recording import EpisodeReader
         for res in results:
             if res.file:
                 d = (EpisodeReader(res.file).outcome or {}).get("dagger") or {}

@@ -202,7 +202,6 @@ class Pipeline:
         return {"report": str(path)}
 
 
-
 # --- the stages' sub-commands, shared with `parkpilot dagger` (parkpilot/dagger.py) ------------------------
 
 FIGURES = ("episodes", "tsr", "tfr", "ntr", "cr", "other_rate", "ape_m", "aoe_deg", "aot_s")

@@ -93,6 +93,7 @@ def _eval_args(out: Path, *extra: str) -> list[str]:
             "--no-cameras", "--no-record", "--timeout", "2", "--quiet", "--json", "--out", str(out), *extra]
 
 
+@pytest.mark.slow        # ~80 s (a Ray instance of its own); eval shares collect's backend, tested below
 def test_eval_on_ray_gives_the_local_summary(tmp_path, capsys):
     ray = pytest.importorskip("ray")
     if ray.is_initialized():

@@ -19,7 +19,8 @@ def register(sub) -> None:
     p.add_argument("--data", nargs="*", default=[], metavar="DIR",
                    help="earlier demonstrations to aggregate with (recordings with /planning/expert_plan)")
     p.add_argument("--out", required=True, help="run folder (round_R/{rollouts,train,eval_*}, dagger.md)")
-    p.add_argument("--rounds", type=_int_in(1, 100), default=3, help="DAgger rounds (default 3)")
+    p.add_argument("--rounds", type=_int_in(1, 100), default=3,
+                   help="DAgger rounds (default 3); a finished run given more goes on with the next round")
     p.add_argument("--episodes", type=_int_in(1, 100_000), default=20, help="rollouts per round (default 20)")
     p.add_argument("--beta", type=float, default=0.5,
                    help="round 1's probability that the expert drives a 2 s segment (default 0.5)")
