@@ -203,17 +203,18 @@ class Dagger:
         rows = self.rows()
         c = self.config
         head = ["round", "beta", "rollouts", "unlabelled ticks"] + [f"{rng} {k}" for rng in c.eval_ranges
-                                                                   for k in ("TSR", "CR", "APE")]
+                                                                   for k in ("TSR", "NTR", "CR", "other", "APE")]
         lines = [f"# DAgger: {c.rounds} round(s) from {c.model}", "",
                  f"Rollouts: {c.episodes} per round ({c.range} range, seeds from {c.seed}); evaluation: "
-                 f"{c.eval_episodes} episodes per range on seeds from {c.eval_seed}, the same every round.", "",
+                 f"{c.eval_episodes} episodes per range on seeds from {c.eval_seed}, the same every round "
+                 f"(NTR: parked in another slot; other: stopped outside any slot, or a time-out).", "",
                  "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for row in rows:
             cells = [str(row["round"]), "–" if row["beta"] is None else f"{row['beta']:.3g}", str(row["rollouts"]),
                      f"{row['unlabelled_ticks']} of {row['labelled_ticks'] + row['unlabelled_ticks']}"]
             for rng in c.eval_ranges:
-                cells += [_pct(row.get(f"{rng}_tsr")), _pct(row.get(f"{rng}_cr")),
-                          "–" if row.get(f"{rng}_ape_m") is None else f"{row[f'{rng}_ape_m']:.3f} m"]
+                cells += [_pct(row.get(f"{rng}_{k}")) for k in ("tsr", "ntr", "cr", "other_rate")]
+                cells.append("–" if row.get(f"{rng}_ape_m") is None else f"{row[f'{rng}_ape_m']:.3f} m")
             lines.append("| " + " | ".join(cells) + " |")
         lines += ["", "![TSR and CR per round](dagger.png)", ""]
         path = self.out / "dagger.md"
