@@ -66,8 +66,9 @@ class DaggerRunConfig:
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ConfigError(f"must be an integer >= 1, got {v!r}", field=f"--{name.replace('_', '-')}")
         for name in ("beta", "beta_decay"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ConfigError(f"must be in [0, 1], got {getattr(self, name)!r}", field=f"--{name.replace('_', '-')}")
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ConfigError(f"must be in [0, 1], got {v!r}", field=f"--{name.replace('_', '-')}")
         if self.range not in RANGES:
             raise ConfigError(f"expected one of {', '.join(RANGES)}, got {self.range!r}", field="--range")
         bad = [r for r in self.eval_ranges if r not in ("short", "long")]
@@ -89,8 +90,9 @@ class Dagger:
 
     # --- bookkeeping ----------------------------------------------------------------------------------
     def _load_state(self) -> dict:
-        # --rounds may grow: a finished run given more rounds goes on with the next one
-        options = {k: v for k, v in to_dict(self.config).items() if k != "rounds"}
+        # --rounds may grow (a finished run given more goes on with the next round) and --train-minutes
+        # change (the budget of the rounds still to train; each round records what it spent)
+        options = {k: v for k, v in to_dict(self.config).items() if k not in ("rounds", "train_minutes")}
         self._file = RunState(self.state_path, options, empty={"rounds": {}},
                               owns=lambda name: name.startswith("round_") or name in (
                                   STATE_FILE, STATE_FILE + ".tmp", "dagger.md", "dagger.png"),

@@ -166,9 +166,10 @@ def test_a_dagger_round_runs_end_to_end_and_resumes(tmp_path, tiny_checkpoint, l
     other = args + ["--beta", "0.25"]
     assert main(other) == 2
     assert "differs in beta" in capsys.readouterr().err
-    # more rounds are not other options: the run goes on (here only as far as checking it would)
+    # more rounds and another training budget are not other options: the run goes on (checked, not run)
     from parkpilot.dagger import Dagger, DaggerRunConfig
     state = Dagger(DaggerRunConfig(**{**json.loads((out / "dagger.json").read_text())["config"], "rounds": 2,
+                                      "train_minutes": 7.0,
                                       "data": (str(learning_recordings[0].parent),), "eval_ranges": ("short",)}),
                    out).state
     assert state["rounds"]["1"]["eval"]["done"]

@@ -31,7 +31,8 @@ def register(sub) -> None:
     p.add_argument("--workers", type=_int_in(1, 256), default=2, help="rollout / evaluation worker processes")
     p.add_argument("--train-config", default="configs/cpu_finetune.toml",
                    help="its [train] section fine-tunes each round (default configs/cpu_finetune.toml)")
-    p.add_argument("--train-minutes", type=float, default=30.0, help="training wall time per round (default 30)")
+    p.add_argument("--train-minutes", type=float, default=30.0,
+                   help="training wall time per round (default 30; may change when a run resumes)")
     p.add_argument("--train-processes", type=_int_in(1, 64), default=1, help="DDP processes (torchrun; default 1)")
     p.add_argument("--max-steps", type=_int_in(0, 10**9), default=0, help="cap each round's training steps")
     p.add_argument("--eval-episodes", type=_int_in(1, 100_000), default=10, help="per range and round (default 10)")
