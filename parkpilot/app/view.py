@@ -20,9 +20,12 @@ from parkpilot.viz.topdown import EGO, GROUND, TopDownRenderer
 TRAIL = (255, 200, 80)
 PLAN = (255, 60, 220)                        # the predicted trajectory (BGR magenta)
 PLAN_DIM = (150, 90, 140)
-TARGET_OK = (80, 220, 80)
-TARGET_ACCEPT = (60, 255, 140)
-TARGET_IDLE = (0, 200, 255)
+# The target outline's colours (BGR) are the only ones drawn with almost no red and a strong green, so
+# that neither a person nor aids_bot.see_target mistakes the guide lines (yellow) or the green distance
+# band for the slot: azure while driving, green once within the success bound, bright green accepted.
+TARGET_IDLE = (255, 230, 0)
+TARGET_OK = (110, 235, 0)
+TARGET_ACCEPT = (0, 255, 0)
 COLLISION = (40, 40, 255)
 ROUTE = (255, 150, 40)                       # the route to the target (BGR light blue)
 
@@ -131,6 +134,9 @@ class FollowView:
         img, ox, oy = self._crop(ex, ey, side)
         lw = max(1, int(round(0.08 * f.s)))
 
+        guides = state.guides.to_world(ego) if state.guides is not None else None
+        if guides is not None:
+            self._draw_swept(img, guides, ox, oy)      # under the target: it must not hide the slot's lines
         if state.target is not None:
             color = {"success": TARGET_OK, "accepted": TARGET_ACCEPT}.get(state.target_state, TARGET_IDLE)
             cv2.polylines(img, [self._to_px(state.target.corners(), ox, oy)], True, color,
@@ -140,8 +146,8 @@ class FollowView:
         if state.route is not None and len(state.route) > 1:
             cv2.polylines(img, [self._to_px(state.route, ox, oy)], False, ROUTE, max(2, int(0.25 * f.s)),
                           cv2.LINE_AA, shift=2)
-        if state.guides is not None:
-            self._draw_guides(img, state.guides.to_world(ego), ox, oy, lw)
+        if guides is not None:
+            self._draw_guide_lines(img, guides, ox, oy, lw)
         self._draw_car(img, state, ox, oy)
         if state.bands:
             bw = max(3, int(round(0.18 * f.s)))
@@ -166,10 +172,9 @@ class FollowView:
         return cv2.warpAffine(img, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                               borderValue=GROUND)
 
-    def _draw_guides(self, img: np.ndarray, g, ox: float, oy: float, lw: int) -> None:
-        """The predicted path: the swept footprint (translucent), both body edges, both wheel tracks per
-        axle and distance bars at 1 / 2 / 3 m from the leading bumper."""
-        from parkpilot.app.aids import BAND_GREEN, BAND_RED, BAND_YELLOW, EDGE, SWEPT, TRACK_FRONT, TRACK_REAR
+    def _draw_swept(self, img: np.ndarray, g, ox: float, oy: float) -> None:
+        """The predicted path's swept footprint, translucent."""
+        from parkpilot.app.aids import SWEPT
         if g.swept is not None and len(g.swept) > 2:
             pts = self._to_px(g.swept, ox, oy)
             x, y, w, h = cv2.boundingRect(pts >> 2)
@@ -180,6 +185,11 @@ class FollowView:
                 layer = roi.copy()
                 cv2.fillPoly(layer, [pts - np.array([x0 * 4, y0 * 4], np.int32)], SWEPT, cv2.LINE_AA, shift=2)
                 cv2.addWeighted(layer, 0.28, roi, 0.72, 0.0, dst=roi)
+
+    def _draw_guide_lines(self, img: np.ndarray, g, ox: float, oy: float, lw: int) -> None:
+        """The predicted path's lines: both body edges, both wheel tracks per axle and distance bars at
+        1 / 2 / 3 m from the leading bumper."""
+        from parkpilot.app.aids import BAND_GREEN, BAND_RED, BAND_YELLOW, EDGE, TRACK_FRONT, TRACK_REAR
         for line in g.edges:
             cv2.polylines(img, [self._to_px(line, ox, oy)], False, EDGE, lw + 1, cv2.LINE_AA, shift=2)
         for line in g.rear_tracks:

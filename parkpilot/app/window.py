@@ -20,7 +20,7 @@ import numpy as np
 
 from parkpilot.app.hud import Hud, HudState
 from parkpilot.app.session import DriveSession
-from parkpilot.app.view import EpisodeLayer, FollowView, ViewState
+from parkpilot.app.view import TARGET_IDLE, EpisodeLayer, FollowView, ViewState
 from parkpilot.types import Gear
 from parkpilot.viz.topdown import TopDownConfig, TopDownRenderer
 
@@ -414,7 +414,7 @@ class DriveApp:
         route = self._route()
         if route is not None:
             cv2.polylines(img, [px(route[0])], False, (255, 150, 40), 2, cv2.LINE_AA, shift=2)
-        cv2.polylines(img, [px(s.episode.target.corners())], True, (0, 200, 255), 2, cv2.LINE_AA, shift=2)
+        cv2.polylines(img, [px(s.episode.target.corners())], True, TARGET_IDLE, 2, cv2.LINE_AA, shift=2)
         pose = s.pose()
         c = px([[pose.x, pose.y]])[0]
         nose = px([[pose.x + 3.0 * math.cos(pose.yaw), pose.y + 3.0 * math.sin(pose.yaw)]])[0]
