@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from parkpilot.app.keyscript import post_key
+from parkpilot.app.keyscript import KeyHands
 from parkpilot.types import VehicleParams
 
 COARSE_STEP_DEG = 30.0                 # KeyboardConfig.latch_step_deg (the app's latch mode)
@@ -185,16 +185,18 @@ class AidsParkingBot:
         self.params = params or VehicleParams()
         self.config = config
         self.phase = "look"
-        self.held: set[str] = set()
+        self.hands = KeyHands()
         self.sw = 0.0                  # the latch target the bot has set, steering-wheel deg
         self.aisle_dir: float = 1.0    # which way along the aisle the car drives (+-1 x the axis' normal)
         self.sighting: SlotSighting | None = None
         self.corrections = 0
         self.still = 0
-        self.saved = False
         self.done = False
         self.log: list[str] = []
-        self._quit_posted = False
+
+    @property
+    def saved(self) -> bool:
+        return self.hands.saved
 
     # --- what the screen shows ----------------------------------------------------------------------
     def observe(self, app) -> tuple[SlotSighting | None, object]:
@@ -373,30 +375,16 @@ class AidsParkingBot:
         return keys
 
     def __call__(self, app, frame: int) -> None:
-        s = app.session
+        """Script hook for DriveApp.run: look, decide, post the key changes for this frame."""
         if self.saved:
-            if self.config.quit_after_save and not self._quit_posted:
-                import pygame
-                pygame.event.post(pygame.event.Event(pygame.QUIT))
-                self._quit_posted = True
+            if self.config.quit_after_save:
+                self.hands.close_window()
             return
-        if s.state != "driving" or frame < 2:
+        if app.session.state != "driving" or frame < 2:
             return
-        sighting, hud = self.observe(app)
-        want, events = self.decide(sighting, hud)
-        for k in sorted(self.held - want):
-            post_key(k, False)
-        for k, down in events:
-            post_key(k, down)
-        for k in sorted(want - self.held):
-            post_key(k, True)
-        self.held = want
+        want, presses = self.decide(*self.observe(app))
+        self.hands.hold(want, presses)
         if self.done:
             self.still += 1
             if self.still >= self.config.settle_frames and self.config.save:
-                for k in sorted(self.held):
-                    post_key(k, False)
-                self.held = set()
-                post_key("return", True)
-                post_key("return", False)
-                self.saved = True
+                self.hands.save()

@@ -27,6 +27,38 @@ def post_key(name: str, down: bool) -> None:
                                          unicode="", scancode=0))
 
 
+class KeyHands:
+    """A bot's hands on the keyboard: it says which keys it wants held each frame (and any presses), and
+    only the changes are posted; `save()` lets go of everything and presses Enter; after that
+    `close_window()` posts the window's QUIT once (DriveApp.run then ends)."""
+
+    def __init__(self):
+        self.held: set[str] = set()
+        self.saved = False
+        self._quit_posted = False
+
+    def hold(self, want: set[str], presses: list[tuple[str, bool]] = ()) -> None:
+        for k in sorted(self.held - want):
+            post_key(k, False)
+        for k, down in presses:
+            post_key(k, down)
+        for k in sorted(want - self.held):
+            post_key(k, True)
+        self.held = set(want)
+
+    def save(self) -> None:
+        self.hold(set())
+        post_key("return", True)
+        post_key("return", False)
+        self.saved = True
+
+    def close_window(self) -> None:
+        if not self._quit_posted:
+            import pygame
+            pygame.event.post(pygame.event.Event(pygame.QUIT))
+            self._quit_posted = True
+
+
 class KeyScript:
     """Post `events` = [(frame, key, down), ...] at the start of those frames."""
 
@@ -65,11 +97,13 @@ class ParkingKeyBot:
         self._s = 0.0                    # progress along the path (arc length)
         self._cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.path, axis=0), axis=1))])
         self._goal_s = float(self._cum[self._goal_index])
-        self.held: set[str] = set()
+        self.hands = KeyHands()
         self.done = False
-        self.saved = False
         self._still = 0
-        self._quit_posted = False
+
+    @property
+    def saved(self) -> bool:
+        return self.hands.saved
 
     # --- planning -------------------------------------------------------------------------------------
     def _plan(self, ep):
@@ -154,29 +188,17 @@ class ParkingKeyBot:
         """Script hook for DriveApp.run: post the key changes for this frame."""
         s = app.session
         if self.saved:
-            if self.config.quit_after_save and not self._quit_posted:
-                import pygame
-                pygame.event.post(pygame.event.Event(pygame.QUIT))
-                self._quit_posted = True
+            if self.config.quit_after_save:
+                self.hands.close_window()
             return
         if s.state != "driving":
             return
         truth = s.vehicle.truth()
-        want = self.desired_keys(truth, s.driver.steering)
-        for k in sorted(self.held - want):
-            post_key(k, False)
-        for k in sorted(want - self.held):
-            post_key(k, True)
-        self.held = want
+        self.hands.hold(self.desired_keys(truth, s.driver.steering))
         if self.done and abs(truth.v) < 0.01:
             self._still += 1
             if self._still >= self.config.settle_frames and self.config.save:
-                for k in sorted(self.held):
-                    post_key(k, False)
-                self.held = set()
-                post_key("return", True)
-                post_key("return", False)
-                self.saved = True
+                self.hands.save()
 
 
 def find_parking_seed(scene, episode_config, params: VehicleParams | None = None, seeds=range(200),
