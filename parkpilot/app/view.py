@@ -15,7 +15,7 @@ import numpy as np
 
 from parkpilot.geometry import Pose2, footprint, rect_corners
 from parkpilot.types import Slot, VehicleParams
-from parkpilot.viz.topdown import EGO, GROUND, TopDownRenderer
+from parkpilot.viz.topdown import EGO, GROUND, TARGET, TopDownRenderer
 
 TRAIL = (255, 200, 80)
 PLAN = (255, 60, 220)                        # the predicted trajectory (BGR magenta)
@@ -23,7 +23,7 @@ PLAN_DIM = (150, 90, 140)
 # The target outline's colours (BGR) are the only ones drawn with almost no red and a strong green, so
 # that neither a person nor aids_bot.see_target mistakes the guide lines (yellow) or the green distance
 # band for the slot: azure while driving, green once within the success bound, bright green accepted.
-TARGET_IDLE = (255, 230, 0)
+TARGET_IDLE = TARGET                         # (255, 230, 0)
 TARGET_OK = (110, 235, 0)
 TARGET_ACCEPT = (0, 255, 0)
 COLLISION = (40, 40, 255)

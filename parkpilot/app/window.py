@@ -20,7 +20,7 @@ import numpy as np
 
 from parkpilot.app.hud import Hud, HudState
 from parkpilot.app.session import DriveSession
-from parkpilot.app.view import TARGET_IDLE, EpisodeLayer, FollowView, ViewState
+from parkpilot.app.view import ROUTE, TARGET_IDLE, EpisodeLayer, FollowView, ViewState
 from parkpilot.types import Gear
 from parkpilot.viz.topdown import TopDownConfig, TopDownRenderer
 
@@ -413,7 +413,7 @@ class DriveApp:
                             ).astype(np.int32)
         route = self._route()
         if route is not None:
-            cv2.polylines(img, [px(route[0])], False, (255, 150, 40), 2, cv2.LINE_AA, shift=2)
+            cv2.polylines(img, [px(route[0])], False, ROUTE, 2, cv2.LINE_AA, shift=2)
         cv2.polylines(img, [px(s.episode.target.corners())], True, TARGET_IDLE, 2, cv2.LINE_AA, shift=2)
         pose = s.pose()
         c = px([[pose.x, pose.y]])[0]

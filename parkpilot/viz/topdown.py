@@ -18,7 +18,7 @@ GROUND = (40, 90, 50)          # grass around everything
 ASPHALT = (70, 70, 70)
 LOT = (85, 85, 85)
 MARKING = (235, 235, 235)
-TARGET = (255, 230, 0)           # azure: app.view.TARGET_IDLE
+TARGET = (255, 230, 0)         # azure, a colour of its own (app.view: the target outline's colours)
 EGO = (230, 140, 30)
 WALL = (200, 200, 200)
 
