@@ -190,6 +190,7 @@ class AidsParkingBot:
         self.aisle_dir: float = 1.0    # which way along the aisle the car drives (+-1 x the axis' normal)
         self.sighting: SlotSighting | None = None
         self.corrections = 0
+        self._pull_from = 0.0          # t_car where the last pull-forward started
         self.still = 0
         self.done = False
         self.log: list[str] = []
