@@ -19,7 +19,7 @@ reverse in again. Steering uses the latch mode's steps (coarse, and fine with Sh
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -73,7 +73,7 @@ def window_outline_points(app):
     r = app.view_rect
     px = pygame.surfarray.pixels3d(app.screen)[r.left:r.right, r.top:r.bottom]     # (W, H, 3), a view
     try:
-        us, vs = np.nonzero((px[..., 0] < 40) & (px[..., 1] > 200))                  # target_mask
+        us, vs = np.nonzero(target_mask(px))                                           # (column, row)
         blue = px[us, vs, 2].copy()
     finally:
         del px                                                                       # unlocks the window
@@ -220,7 +220,7 @@ class AidsParkingBot:
             ref = self.sighting.axis if self.sighting is not None else -s.centre
             if float(np.dot(a, ref)) < 0:
                 a = -a
-            s = SlotSighting(s.centre, a, s.length, s.width, s.state, s.pixels)
+            s = replace(s, axis=a)
             self.sighting = s
         return s, hud
 
