@@ -35,7 +35,7 @@ if TYPE_CHECKING:
     from parkpilot.drivers.policy import PolicyConfig
 
 RANGES = ("short", "long", "mixed")
-DRIVERS = ("expert", "policy", "dagger")
+DRIVERS = ("expert", "policy", "dagger", "oracle")
 VEHICLES = ("sim", "sim-can")
 CAN_LOG_FORMATS = ("asc", "blf", "log")
 PLANNING_FAILURE = "planning_failure"
@@ -58,7 +58,9 @@ class CollectConfig:
     judge: JudgeConfig = field(default_factory=JudgeConfig)
     # The driver (parkpilot eval): the expert, or the model through PolicyDriver (policy: its settings,
     # checkpoint included). Both run behind the Supervisor, engaged by the loop's auto-engage.
-    driver: str = "expert"               # expert | policy
+    # "oracle": the expert's plan in the model's place, through the same PolicyDriver (drivers/oracle.py;
+    # `policy` gives its planning rate and latency, no checkpoint).
+    driver: str = "expert"               # expert | policy | dagger | oracle
     policy: PolicyConfig | None = None   # drivers/policy.py; required for driver "policy"
     end_still_s: float = 3.0             # policy: standing still this long (after moving) ends the episode
     vehicle: str = "sim"                 # sim | sim-can (the simulated car behind its CAN bus: sim/can_ecus.py)
@@ -87,6 +89,8 @@ class CollectConfig:
                               f"{self.can_log!r}", field="can_log")
         if self.driver in ("policy", "dagger") and (self.policy is None or not self.policy.checkpoint):
             raise ConfigError(f"the {self.driver} driver needs a PolicyConfig with its checkpoint", field="policy")
+        if self.driver == "oracle" and self.policy is None:
+            raise ConfigError("the oracle driver needs a PolicyConfig (its planning rate and latency)", field="policy")
         if isinstance(self.perturb, bool) or not isinstance(self.perturb, (int, float)) \
                 or not (math.isfinite(self.perturb) and self.perturb >= 0):
             raise ConfigError(f"SIGMA must be a finite number >= 0, got {self.perturb!r}", field="perturb")
@@ -163,6 +167,9 @@ def resolved_config(config: CollectConfig) -> dict:
     if config.driver == "dagger":        # the labelling expert replans more often (drivers/dagger.py)
         from parkpilot.drivers.dagger import DaggerConfig
         expert = ExpertConfig(park=config.park, max_replans=(config.dagger or DaggerConfig()).max_replans)
+    if config.driver == "oracle":        # so does the oracle's (drivers/oracle.py)
+        from parkpilot.drivers.oracle import OracleConfig
+        expert = ExpertConfig(park=config.park, max_replans=OracleConfig().max_replans)
     collect = to_dict(config)
     if config.driver == "expert":        # as before the policy driver existed (--resume compares it)
         for key in ("driver", "policy", "end_still_s"):
@@ -244,6 +251,14 @@ def episode_stack(config: CollectConfig, scene, episode, params: VehicleParams, 
     from parkpilot.estimation import Ekf
     from parkpilot.safety.supervisor import Supervisor
     from parkpilot.drivers.expert import ExpertConfig, ExpertDriver
+    if config.driver == "oracle":
+        from parkpilot.drivers.oracle import ExpertPlanPlanner, OracleConfig
+        from parkpilot.drivers.policy import PolicyDriver
+        ocfg = OracleConfig()
+        planner = ExpertPlanPlanner(lambda: ExpertDriver.for_episode(
+            scene, episode, params, ExpertConfig(park=config.park, max_replans=ocfg.max_replans)), ocfg)
+        policy = PolicyDriver(planner, episode.target, cameras, params, config.policy, name="oracle")
+        return EpisodeStack(Ekf(params), policy, Supervisor(params=params), policy=policy)
     if config.driver in ("policy", "dagger"):
         from parkpilot.drivers.policy import PolicyDriver
         policy = PolicyDriver.from_checkpoint(config.policy.checkpoint, episode.target, cameras, params,

@@ -4,10 +4,10 @@ replay does. A change that alters behaviour (the EKF, the expert's planner, the 
 supervisor) shows up as a difference at the first tick it matters.
 
 How: the stack is rebuilt from the recording's metadata exactly as the live run built it (the episode
-runner's `collection.episode_stack` for the expert and the policy; the drive session's wiring for the
-keyboard) and driven by the one `DriveLoop` every drive runs, with a `ReplayVehicle` in place of the car:
-its `read()` hands the loop the recorded sensor bundle of the tick, `write()` goes nowhere. The
-keyboard gets the recorded key events before its tick, as the app gave them (Tab: the engage toggle).
+runner's `collection.episode_stack` for the expert, the policy and the oracle; the drive session's wiring
+for the keyboard) and driven by the one `DriveLoop` every drive runs, with a `ReplayVehicle` in place of
+the car: its `read()` hands the loop the recorded sensor bundle of the tick, `write()` goes nowhere.
+The keyboard gets the recorded key events before its tick, as the app gave them (Tab: the engage toggle).
 No ground truth is read: the physics are not re-run (that is `--check-sim`, recording/replay.py).
 
 Compared, every tick: the estimate (/estimation/ego_state, every field and the covariance), every
@@ -116,10 +116,10 @@ def build_stack(reader: EpisodeReader, model: str | Path | None = None) -> _Stac
     driver = meta.driver
     if driver == "keyboard":
         return _keyboard_stack(reader)
-    if driver in ("expert", "policy"):
+    if driver in ("expert", "policy", "oracle"):
         return _episode_stack(reader, model)
-    raise _bad(src, "driver", f"names no driver that can be re-run ({driver!r}; expected keyboard, expert or "
-                              f"policy)")
+    raise _bad(src, "driver", f"names no driver that can be re-run ({driver!r}; expected keyboard, expert, "
+                              f"policy or oracle)")
 
 
 def _keyboard_stack(reader: EpisodeReader) -> _Stack:
@@ -160,7 +160,7 @@ def _episode_stack(reader: EpisodeReader, model) -> _Stack:
     park = meta.extra.get("park", "reverse")
     if park not in PARK_MODES:
         raise _bad(src, "extra.park", f"expected one of {', '.join(PARK_MODES)}, got {park!r}")
-    policy = _policy_config(reader, model) if meta.driver == "policy" else None
+    policy = _policy_config(reader, model) if meta.driver in ("policy", "oracle") else None
     try:
         cameras = [CameraCalibration.from_dict(c) for c in meta.cameras]
     except TypeError as exc:
@@ -175,12 +175,12 @@ def _episode_stack(reader: EpisodeReader, model) -> _Stack:
         stack = episode_stack(config, setup.scene, setup.episode, setup.params, cameras)
     except ConfigError as exc:
         raise _bad(src, "vehicle", exc.message) from None
-    if stack.policy is not None and stack.policy.planner.run.model.use_cameras:
+    if meta.driver == "policy" and stack.policy.planner.run.model.use_cameras:
         stack.policy.close()
         raise _bad(src, "driver", "cannot be re-run exactly: the model saw the rendered camera frames and the "
                                   "recording holds only their JPEG encoding")
     vehicle = ReplayVehicle(setup.params)
-    return _Stack(stack.loop(vehicle, goal=setup.episode.target), vehicle, images=stack.policy is not None,
+    return _Stack(stack.loop(vehicle, goal=setup.episode.target), vehicle, images=meta.driver == "policy",
                   close=stack.policy.close if stack.policy is not None else None)
 
 
@@ -195,7 +195,7 @@ def _policy_config(reader: EpisodeReader, model):
     floats = {k for k, tp in typing.get_type_hints(PolicyConfig).items() if tp is float}
     cfg = _config(PolicyConfig, {k: math.inf if v is None and k in floats else v for k, v in data.items()},
                   src, "extra.policy")
-    if model is None:
+    if model is None and meta.driver == "policy":
         raise _bad(src, "driver", f"driven by the model {cfg.checkpoint!r}: give --model CKPT to re-run it")
     # The plan a tick acts on must follow from the recorded inputs alone, not from how long it took.
     if cfg.threaded:
@@ -205,7 +205,7 @@ def _policy_config(reader: EpisodeReader, model):
     elif math.isfinite(cfg.mpc_time_budget_ms):
         why = "the MPC ran under a wall-clock time budget"
     else:
-        return dataclasses.replace(cfg, checkpoint=str(model))
+        return dataclasses.replace(cfg, checkpoint=str(model)) if meta.driver == "policy" else cfg
     raise _bad(src, "extra.policy", f"cannot be re-run exactly: {why}")
 
 

@@ -84,6 +84,18 @@ def test_a_summary_of_one_episode_says_episode(capsys):
     assert "1 episodes" not in out and "1 files" not in out and "1 workers" not in out
 
 
+def test_an_evaluation_of_one_episode_says_episode(capsys):
+    from parkpilot.commands.eval import print_summary as print_eval
+    s = {"episodes": 1, "range": "short", "seed": 7, "tsr": 1.0, "tfr": 0.0, "ntr": 0.0, "cr": 0.0,
+         "other_rate": 0.0, "outcomes": {"success": 1}, "ape_m": 0.05, "aoe_deg": 0.5, "aot_s": 30.0,
+         "planner_p50_ms": None, "planner_p99_ms": None, "emergency_stops": 0, "emergency_episodes": 0,
+         "soft_stops": 0, "out": "e", "wall_s": 20.0, "workers": 1}
+    print_eval(s)
+    out = capsys.readouterr().out
+    assert "1 short-range episode," in out and "1 worker)" in out
+    assert "1 short-range episodes" not in out and "1 workers" not in out
+
+
 def test_inspect_prints_the_outcome_readably(capsys):
     assert main(["inspect", str(CORPUS / "expert_short.mcap")]) == 0
     out = capsys.readouterr().out

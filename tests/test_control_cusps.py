@@ -127,3 +127,32 @@ def test_segments_split_at_cusps_have_no_internal_cusps(case):
         assert detect_cusps(seg.xy).tolist() == []
         assert np.all(np.diff(seg.s) > 0)
     assert [s.direction for s in segs] == [(-1) ** i for i in range(len(segs))]
+
+
+def test_a_tangent_span_steadies_the_headings_of_bunched_jittery_points():
+    # A straight stop along x: points 3 cm apart with +-1.5 cm of jitter across (a model's, or a plan
+    # made from a noisy estimate). Neighbouring chords make headings tens of degrees off; a 1 m span not.
+    x = np.arange(0.0, 3.0, 0.03)
+    y = 0.015 * np.where(np.arange(len(x)) % 2, 1.0, -1.0)
+    pts = np.column_stack([x, y])
+    speeds, dirs = np.full(len(x), 0.5), np.ones(len(x) - 1, int)
+    near = build_segments(pts, speeds, dirs, 0.01)[0]
+    spanned = build_segments(pts, speeds, dirs, 0.01, tangent_span_m=1.0)[0]
+    assert np.degrees(np.abs(near.yaw)).max() > 20.0
+    inner = (spanned.s >= 0.5) & (spanned.s <= spanned.s[-1] - 0.5)
+    assert np.degrees(np.abs(spanned.yaw[inner])).max() < 0.5
+    assert np.degrees(np.abs(spanned.yaw)).max() < 5.0                      # the ends: half a span
+    assert np.allclose(spanned.xy, near.xy) and np.allclose(spanned.s, near.s)     # the path is the same
+
+
+@settings(derandomize=True, database=None, max_examples=40, deadline=None)
+@given(st.floats(3.0, 30.0), st.floats(0.02, 0.3), st.sampled_from([1, -1]))
+def test_a_spanned_heading_on_a_circle_is_its_tangent_away_from_the_ends(radius, step, direction):
+    phi = np.arange(0.0, 6.0 / radius, step / radius)
+    pts = np.column_stack([radius * np.sin(phi), radius * (1.0 - np.cos(phi))])     # left turn from 0
+    seg = build_segments(pts, np.full(len(pts), 0.5), np.full(len(pts) - 1, direction), 0.01,
+                         tangent_span_m=1.0)[0]
+    inner = (seg.s >= 0.5) & (seg.s <= seg.s[-1] - 0.5)
+    want = phi + (0.0 if direction > 0 else math.pi)
+    err = np.abs(np.angle(np.exp(1j * (seg.yaw[inner] - want[inner]))))
+    assert np.degrees(err).max() < 0.05

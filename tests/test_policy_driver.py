@@ -239,3 +239,16 @@ def test_hide_past_plans_as_if_the_car_had_stood_still(tiny_checkpoint, default_
     hidden, still, with_past = plan(True, True), plan(False, False), plan(True, False)
     assert np.array_equal(hidden, still)
     assert not np.allclose(hidden, with_past, atol=1e-6)
+
+
+def test_the_mpc_reads_headings_over_the_configured_span():
+    assert PolicyDriver(FakePlanner(), make_goal(), []).mpc.tracker_cfg.tangent_span_m == 1.0
+    d = PolicyDriver(FakePlanner(), make_goal(), [], config=PolicyConfig(tangent_span_m=0.0))
+    assert d.mpc.follower.cfg.tangent_span_m == 0.0
+
+
+def test_a_bad_tangent_span_is_refused():
+    from parkpilot.errors import ConfigError
+    for bad in (-1.0, math.nan, True, "1"):
+        with pytest.raises(ConfigError, match="tangent_span_m"):
+            PolicyConfig(tangent_span_m=bad)

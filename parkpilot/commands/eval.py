@@ -41,6 +41,11 @@ def register(sub) -> None:
     who.add_argument("--model", metavar="CKPT",
                      help="checkpoint folder of the policy to evaluate (default: the shipped models/parkpilot-cpu)")
     who.add_argument("--expert", action="store_true", help="evaluate the scripted expert (the reference row)")
+    who.add_argument("--oracle", action="store_true",
+                     help="the ceiling of the policy's loop: the expert's plan from the estimate, as the model's "
+                          "30 points at 0.2 s (its training label), through the policy's MPC and supervisor "
+                          "(drivers/oracle.py; plans apply 0.1 s late unless --planner-latency); no model, "
+                          "no cameras needed")
     p.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene file (default: scenes/default.toml)")
     p.add_argument("--range", choices=("short", "long"), default="short", help="start distance class")
     p.add_argument("--episodes", type=_int_in(1, 1_000_000), default=10, help="episodes (default 10)")
@@ -105,7 +110,8 @@ def training_seeds(provenance: dict) -> set[int]:
 
 def command_line(args) -> str:
     """The evaluation as a command that reproduces it (for the summary and the README's tables)."""
-    parts = ["parkpilot", "eval", *(["--model", str(args.model)] if args.model else ["--expert"]),
+    who = ["--model", str(args.model)] if args.model else ["--oracle"] if args.oracle else ["--expert"]
+    parts = ["parkpilot", "eval", *who,
              "--scene", str(args.scene), "--range", args.range, "--episodes", str(args.episodes), "--seed",
              str(args.seed)]
     for flag, value in (("--corrupt", args.corrupt), ("--ablate", args.ablate),
@@ -114,8 +120,10 @@ def command_line(args) -> str:
             parts += [flag, str(value)]
     if args.corrupt:
         parts += ["--corrupt-camera", args.corrupt_camera]
-    if args.model:
-        parts += ["--planning-hz", str(args.planning_hz)] + (["--hide-past"] if args.hide_past else [])
+    if args.model or args.oracle:
+        parts += ["--planning-hz", str(args.planning_hz)]
+    if args.hide_past:
+        parts.append("--hide-past")
     if args.no_cameras:
         parts.append("--no-cameras")
     if args.vehicle != "sim":
@@ -123,6 +131,10 @@ def command_line(args) -> str:
     if getattr(args, "backend", "local") != "local":      # where it ran; the episodes are the same
         parts += ["--backend", args.backend, *(["--address", args.address] if args.address else [])]
     return " ".join(parts + ["--workers", str(args.workers), "--out", str(args.out)])
+
+
+def driver_of(args) -> str:
+    return "policy" if args.model else "oracle" if args.oracle else "expert"
 
 
 def build_config(args):
@@ -134,11 +146,16 @@ def build_config(args):
         policy = PolicyConfig(checkpoint=str(args.model), planning_hz=args.planning_hz,
                               planner_latency_s=args.planner_latency, corrupt=args.corrupt,
                               corrupt_camera=args.corrupt_camera, hide_past=args.hide_past)
+    elif args.oracle:
+        from parkpilot.drivers.oracle import ORACLE_LATENCY_S
+        from parkpilot.drivers.policy import PolicyConfig
+        latency = ORACLE_LATENCY_S if args.planner_latency is None else args.planner_latency
+        policy = PolicyConfig(planning_hz=args.planning_hz, planner_latency_s=latency)
     judge = JudgeConfig() if args.timeout is None else JudgeConfig(timeout_s=args.timeout)
     return CollectConfig(scene=args.scene, episodes=args.episodes, range=args.range, seed=args.seed,
                          workers=args.workers, out=args.out, keep_all=True, cameras=not args.no_cameras,
                          record=not args.no_record, keep_paths=True, judge=judge,
-                         driver="policy" if args.model else "expert", policy=policy, vehicle=args.vehicle)
+                         driver=driver_of(args), policy=policy, vehicle=args.vehicle)
 
 
 def run(args) -> int:
@@ -148,7 +165,7 @@ def run(args) -> int:
     from parkpilot.paths import inside, output_dir
     from parkpilot.scene import load_scene
 
-    if not args.model and not args.expert:
+    if not args.model and not args.expert and not args.oracle:
         from parkpilot.paths import SHIPPED_MODEL, shipped_model
         args.model = shipped_model()
         if args.model is None:
@@ -161,13 +178,18 @@ def run(args) -> int:
     if args.expert and (args.corrupt or args.ablate or args.planner_latency is not None or args.hide_past):
         raise ConfigError("--corrupt, --ablate, --planner-latency and --hide-past apply to --model only",
                           field="--expert")
+    if args.oracle and (args.corrupt or args.ablate or args.hide_past):
+        raise ConfigError("--corrupt, --ablate and --hide-past apply to --model only: the oracle sees no "
+                          "camera and no past track", field="--oracle")
     from parkpilot.backends import check, from_args
     backend = from_args(args)
     check(backend)           # Ray missing or its cluster unreachable: one line, before anything is written
-    meta: dict = {"driver": "policy" if args.model else "expert", "checkpoint": args.model, "ablate": args.ablate,
+    config = build_config(args)
+    meta: dict = {"driver": driver_of(args), "checkpoint": args.model, "ablate": args.ablate,
                   "corrupt": args.corrupt, "corrupt_camera": args.corrupt_camera if args.corrupt else None,
                   "hide_past": args.hide_past or None,
-                  "planner_latency_s": args.planner_latency, "planning_hz": args.planning_hz if args.model else None,
+                  "planner_latency_s": config.policy.planner_latency_s if config.policy else None,
+                  "planning_hz": args.planning_hz if args.model or args.oracle else None,
                   "vehicle": args.vehicle, "command": command_line(args)}
     if args.model:
         from parkpilot.learning import checkpoint as ckpt
@@ -183,7 +205,6 @@ def run(args) -> int:
             print(f"parkpilot eval: warning: seeds {overlap[:10]} were used for this checkpoint's training "
                   f"data", file=sys.stderr)
     scene = load_scene(args.scene)
-    config = build_config(args)
     out = Path(args.out)
     output_dir(out, field="--out")
     taken = [out / f for f in OUT_FILES]
@@ -204,7 +225,7 @@ def run(args) -> int:
                              backend=backend)
     write_csv(out / "episodes.csv", results)
     lat = [x for r in results for x in (r.latencies_ms or [])]
-    summary = closed_loop_summary(results, latencies_ms=lat if args.model else None)
+    summary = closed_loop_summary(results, latencies_ms=lat if args.model or args.oracle else None)
     summary.update({"scene": args.scene, "range": args.range, "seed": args.seed, "wall_s": round(wall, 2),
                     "workers": args.workers, "backend": backend.kind, "out": str(out), **meta})
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -222,10 +243,12 @@ def _f(v, fmt: str, scale: float = 1.0) -> str:
 def print_summary(s: dict, file=None) -> None:
     # file None: print's own default, the sys.stdout of the call (a default of sys.stdout would bind the
     # stream of the first import, which a test's captured and closed stream can be)
-    who = s.get("checkpoint") or "expert"
+    who = s.get("checkpoint") or ("oracle (the expert's plan through the policy's loop)"
+                                  if s.get("driver") == "oracle" else "expert")
     extra = ", ".join(x for x in (f"ablation {s['ablate']}" if s.get("ablate") else "",
                                   f"corrupt {s['corrupt']} ({s['corrupt_camera']})" if s.get("corrupt") else "") if x)
-    print(f"{who}{' [' + extra + ']' if extra else ''}: {s['episodes']} {s['range']}-range episodes, seeds "
+    from parkpilot.commands.collect import plural
+    print(f"{who}{' [' + extra + ']' if extra else ''}: {plural(s['episodes'], s['range'] + '-range episode')}, seeds "
           f"{s['seed']}..{s['seed'] + s['episodes'] - 1}", file=file)
     print(f"TSR {_f(s['tsr'], '.1f', 100)}%  TFR {_f(s['tfr'], '.1f', 100)}%  NTR {_f(s['ntr'], '.1f', 100)}%  "
           f"CR {_f(s['cr'], '.1f', 100)}%  other {_f(s['other_rate'], '.1f', 100)}%  {s['outcomes']}", file=file)
@@ -236,7 +259,7 @@ def print_summary(s: dict, file=None) -> None:
     if s.get("ol_l2_m") is not None:
         print(f"open loop: L2 {s['ol_l2_m']:.3f} m  Hausdorff {s['ol_hausdorff_m']:.3f} m  Fourier "
               f"{s['ol_fourier']:.3f}", file=file)
-    print(f"wrote {s['out']}/episodes.csv, summary.json, paths.png ({s['wall_s']:.0f} s, {s['workers']} workers)",
+    print(f"wrote {s['out']}/episodes.csv, summary.json, paths.png ({s['wall_s']:.0f} s, {plural(s['workers'], 'worker')})",
           file=file)
 
 

@@ -37,6 +37,10 @@ class TrackerConfig:
     search_back: float = 0.5            # m: projection window behind the last progress ...
     search_ahead: float = 3.0           # ... and ahead of it (plus 1 s of travel)
     min_step: float = DEFAULT_MIN_STEP
+    # > 0: headings from the chord over this much path around each vertex instead of its two neighbours
+    # (reference.build_segments): a model's points a few cm apart near a stop jitter by a cm or two
+    # across, which neighbouring chords turn into heading references several degrees off
+    tangent_span_m: float = 0.0
     park_when_done: bool = False        # shift to P once stopped at the end
     speeds: SpeedLimits = field(default_factory=SpeedLimits)
 
@@ -79,7 +83,8 @@ class Follower:
             raise ValueError("path and speeds must be finite")
         if directions is None:
             directions = directions_from_speeds(xy, speeds, self.cfg.min_step)
-        self.segments = build_segments(xy, speeds, np.asarray(directions), self.cfg.min_step)
+        self.segments = build_segments(xy, speeds, np.asarray(directions), self.cfg.min_step,
+                                       self.cfg.tangent_span_m)
         self.stop_at_end = stop_at_end
         self.index, self.s, self.remaining, self.cross_track_error = 0, 0.0, 0.0, 0.0
         self.done = not self.segments

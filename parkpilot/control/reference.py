@@ -98,8 +98,9 @@ class Segment:
 
 
 def build_segments(xy: np.ndarray, speeds: np.ndarray, directions: np.ndarray,
-                   min_step: float = DEFAULT_MIN_STEP) -> list[Segment]:
-    """Cut a polyline into one-direction segments. `directions` (M-1,) gives each piece's direction."""
+                   min_step: float = DEFAULT_MIN_STEP, tangent_span_m: float = 0.0) -> list[Segment]:
+    """Cut a polyline into one-direction segments. `directions` (M-1,) gives each piece's direction.
+    Headings: see _make_segment."""
     xy = np.asarray(xy, dtype=float)
     speeds = np.abs(np.asarray(speeds, dtype=float))
     directions = np.asarray(directions, dtype=int)
@@ -122,16 +123,22 @@ def build_segments(xy: np.ndarray, speeds: np.ndarray, directions: np.ndarray,
             pieces[-1] = (np.vstack([px, xy[keep[1:]]]), np.concatenate([ps, speeds[keep[1:]]]), d)
         else:
             pieces.append((xy[keep], speeds[keep], d))
-    return [_make_segment(p, v, d) for p, v, d in pieces]
+    return [_make_segment(p, v, d, tangent_span_m) for p, v, d in pieces]
 
 
-def _make_segment(pts: np.ndarray, speed: np.ndarray, direction: int) -> Segment:
+def _make_segment(pts: np.ndarray, speed: np.ndarray, direction: int, span: float = 0.0) -> Segment:
     d = np.diff(pts, axis=0)
     lengths = np.hypot(d[:, 0], d[:, 1])
     s = np.concatenate([[0.0], np.cumsum(lengths)])
     u = d / lengths[:, None]
     # Vertex tangents: the mean of the chords either side, so heading varies smoothly through a vertex.
     t = np.vstack([u[:1], u[:-1] + u[1:], u[-1:]])
+    if span > 0.0:
+        # The chord from span/2 behind to span/2 ahead along the path, cut at the segment's ends (a
+        # segment shorter than span: its end-to-end chord). Symmetric on a circle, so still the tangent.
+        lo, hi = np.clip(s - 0.5 * span, 0.0, s[-1]), np.clip(s + 0.5 * span, 0.0, s[-1])
+        t = np.column_stack([np.interp(hi, s, pts[:, 0]) - np.interp(lo, s, pts[:, 0]),
+                             np.interp(hi, s, pts[:, 1]) - np.interp(lo, s, pts[:, 1])])
     tangent = np.unwrap(np.arctan2(t[:, 1], t[:, 0]))
     yaw = tangent if direction > 0 else tangent + math.pi
     return Segment(pts, s, yaw, speed, direction)

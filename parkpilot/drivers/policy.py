@@ -62,6 +62,12 @@ class PolicyConfig:
     #                                          the app uses the MPC's real-time budget
     device: str = "cpu"
     hide_past: bool = False                  # the planner sees no past track (Planner.hide_past)
+    # The MPC's heading reference from the chord over this much of the plan around each point
+    # (TrackerConfig.tangent_span_m): where a plan slows to a stop its points bunch up a few cm apart,
+    # and the cm of jitter across them (the estimate each plan was made from) made neighbouring chords
+    # point degrees off: the car swung its heading in the last half metre (eval --oracle: AOE 3.4 deg
+    # with 0, 1.x deg with 1 m; a heading-weighted MPC for the final approach, as the expert's, did not help)
+    tangent_span_m: float = 1.0
 
     def __post_init__(self):
         if not (isinstance(self.planning_hz, (int, float)) and math.isfinite(self.planning_hz)
@@ -77,6 +83,10 @@ class PolicyConfig:
                               source="PolicyConfig", field="corrupt")
         if not self.describe_period_s >= 0:
             raise ConfigError("must be >= 0", source="PolicyConfig", field="describe_period_s")
+        v = self.tangent_span_m
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+            raise ConfigError(f"must be a finite number >= 0, got {v!r}", source="PolicyConfig",
+                              field="tangent_span_m")
 
 
 # --- the planner, loaded once per process ----------------------------------------------------------
@@ -150,13 +160,15 @@ class PolicyDriver:
     role = "autonomy"
 
     def __init__(self, planner, goal: Slot, cameras=None, params: VehicleParams | None = None,
-                 config: PolicyConfig = PolicyConfig()):
-        from parkpilot.control import MpcConfig, MpcController
+                 config: PolicyConfig = PolicyConfig(), *, name: str = "policy"):
+        from parkpilot.control import MpcConfig, MpcController, TrackerConfig
+        self.name = name                 # "oracle": the expert's plan in the model's place (oracle.py)
         self.planner = planner
         self.params = params or VehicleParams()
         self.config = config
         self.period = 1.0 / config.planning_hz
-        self.mpc = MpcController(self.params, MpcConfig(time_budget_ms=config.mpc_time_budget_ms))
+        self.mpc = MpcController(self.params, MpcConfig(time_budget_ms=config.mpc_time_budget_ms),
+                                 TrackerConfig(tangent_span_m=float(config.tangent_span_m)))
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
         self._thread: threading.Thread | None = None

@@ -133,7 +133,8 @@ def outcome_record(outcome: dict | None, *, end_time: str, ticks: int, duration_
 
 CHECKSUM_KEY = "record_crc32"     # CRC32 of the record's other keys: metadata records have no CRC of
 #                                  # their own in MCAP, and a .partial has no data-section CRC either
-KNOWN_DRIVERS = ("keyboard", "expert", "policy", "dagger")    # dagger: policy drives, expert labels
+# dagger: the policy drives, the expert labels; oracle: the expert's plan through the policy's loop
+KNOWN_DRIVERS = ("keyboard", "expert", "policy", "dagger", "oracle")
 EPISODE_RANGES = ("short", "long")
 MAX_SEED = 2**64 - 1
 _SAFE_NAME = re.compile(r"[A-Za-z0-9_-]+")     # camera and driver names: they become topic names

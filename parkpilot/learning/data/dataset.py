@@ -65,7 +65,7 @@ from parkpilot.camera_geometry import camera_to_ego
 from parkpilot.errors import ConfigError, DatasetError
 from parkpilot.learning.data import describe
 from parkpilot.learning.data.features import (ego_vector, future_points, goal_vector, image_chw, intrinsics,
-                                              past_points)
+                                              past_points, resample_plan)
 from parkpilot.learning.data.index import (EGO_COLUMNS, GEARS, EpisodeIndex, IndexSettings, IndexStats,
                                            index_recordings)
 from parkpilot.types import CameraCalibration, EgoState, Gear, VehicleParams
@@ -185,11 +185,7 @@ class _Episode:
     def plan_future(self, f: int, step: float, count: int) -> np.ndarray:
         """The recorded plan resampled to t + k*step, k = 1..count (the plan starts at the car: 0 at t;
         past its end the last point repeats)."""
-        pts = self.a["plan_points"][f].astype(float)
-        q = float(self.info["plan_step_s"]) * np.arange(0, len(pts) + 1)
-        xs, ys = np.concatenate([[0.0], pts[:, 0]]), np.concatenate([[0.0], pts[:, 1]])
-        k = step * np.arange(1, count + 1)
-        return np.stack([np.interp(k, q, xs), np.interp(k, q, ys)], axis=-1).astype(np.float32)
+        return resample_plan(self.a["plan_points"][f], float(self.info["plan_step_s"]), step, count)
 
     def future(self, f: int, source: str, step: float, count: int) -> np.ndarray:
         if source == "expert_plan" and bool(self.a["plan_ok"][f]):

@@ -98,6 +98,17 @@ def future_points(times, poses, t_now: float, pose_now, step: float = 0.2, count
     return points_at(times, poses, t_now + step * np.arange(1, count + 1), pose_now)
 
 
+def resample_plan(points: np.ndarray, plan_step: float, step: float = 0.2, count: int = 30) -> np.ndarray:
+    """A timed plan (P, 2) at k * plan_step, k = 1..P, in the ego frame it starts from (0 at t; the
+    expert's label, drivers/plan_label.py) resampled to k * step, k = 1..count: (count, 2) float32; past
+    its end the last point repeats."""
+    pts = np.asarray(points, float).reshape(-1, 2)
+    q = float(plan_step) * np.arange(0, len(pts) + 1)
+    xs, ys = np.concatenate([[0.0], pts[:, 0]]), np.concatenate([[0.0], pts[:, 1]])
+    k = step * np.arange(1, count + 1)
+    return np.stack([np.interp(k, q, xs), np.interp(k, q, ys)], axis=-1).astype(np.float32)
+
+
 class PoseHistory:
     """The inference-time side of past_points: a bounded history of estimated poses.
 
