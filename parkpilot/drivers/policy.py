@@ -65,8 +65,9 @@ class PolicyConfig:
     # The MPC's heading reference from the chord over this much of the plan around each point
     # (TrackerConfig.tangent_span_m): where a plan slows to a stop its points bunch up a few cm apart,
     # and the cm of jitter across them (the estimate each plan was made from) made neighbouring chords
-    # point degrees off: the car swung its heading in the last half metre (eval --oracle: AOE 3.4 deg
-    # with 0, 1.x deg with 1 m; a heading-weighted MPC for the final approach, as the expert's, did not help)
+    # point degrees off: the car swung its heading in the last half metre (eval --oracle, 10 short / 5
+    # long episodes: AOE 3.4 / 5.3 deg with 0, 1.4 / 0.9 deg with 1 m, 2 m worse; a heading-weighted MPC for
+    # the final approach, as the expert's, made it worse)
     tangent_span_m: float = 1.0
 
     def __post_init__(self):
