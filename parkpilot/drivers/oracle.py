@@ -45,6 +45,8 @@ class OracleConfig:
 
 @dataclass(frozen=True)
 class OraclePlan:
+    """learning/planner.py's PlanResult, without importing torch for a driver that needs none."""
+
     trajectory: Trajectory
     description: str | None = None
     latency_s: float = 0.0
