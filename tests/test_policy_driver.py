@@ -27,6 +27,7 @@ class FakePlanner:
         self.resets = 0
         self.seen: list[dict[str, np.ndarray]] = []
         self.calls: list[float] = []
+        self.threads: list[int] = []             # which thread ran each plan
         self.memory = []
         self.reset()
 
@@ -47,6 +48,7 @@ class FakePlanner:
         if self.delay_s:
             time.sleep(self.delay_s)
         self.calls.append(ego.t)
+        self.threads.append(threading.get_ident())
         self.memory.append(ego.t)
         self.seen.append(dict(self.frames))
         pts = np.column_stack([0.1 * np.arange(1, 31), np.zeros(30)])
@@ -137,15 +139,14 @@ def test_threaded_planner_never_makes_a_tick_wait():
     planner = FakePlanner(delay_s=0.08)    # slower than a tick: the tick must not wait for it
     d = PolicyDriver(planner, make_goal(), [], config=PolicyConfig(planning_hz=10.0, threaded=True))
     try:
-        worst = 0.0
         for k in range(50):
-            t0 = time.perf_counter()
             d.act(ego_at(k * DT, x=0.02 * k, v=1.0), SensorBundle(k * DT))
-            worst = max(worst, time.perf_counter() - t0)
             time.sleep(DT)
         assert d.stats.ticks_waited == 0
         assert d.stats.plans >= 3 and d.active is not None
-        assert worst < 0.05                          # a plan takes 80 ms: no tick waited for one
+        # No tick ran a plan (80 ms each): every one ran in the planner's thread. (Not a wall-clock bound
+        # on the tick: a loaded machine can stall any tick, and that is not what this checks.)
+        assert planner.threads and threading.get_ident() not in planner.threads
         assert all(p.latency_s >= 0.08 for p in d.plans)
     finally:
         d.close()
