@@ -242,8 +242,13 @@ def test_hide_past_plans_as_if_the_car_had_stood_still(tiny_checkpoint, default_
     assert not np.allclose(hidden, with_past, atol=1e-6)
 
 
-def test_the_mpc_reads_headings_over_the_configured_span():
-    assert PolicyDriver(FakePlanner(), make_goal(), []).mpc.tracker_cfg.tangent_span_m == 1.0
+def test_the_mpc_reads_headings_over_the_configured_span_and_has_the_experts_speed_bounds():
+    from parkpilot.drivers.planning.speed import SpeedConfig
+    mpc = PolicyDriver(FakePlanner(), make_goal(), []).mpc
+    assert mpc.tracker_cfg.tangent_span_m == 1.0
+    sp = SpeedConfig()
+    assert mpc.tracker_cfg.speeds.max_forward == max(sp.v_road, sp.v_lot)   # the plans' road speed
+    assert mpc.tracker_cfg.speeds.max_reverse == sp.v_reverse
     d = PolicyDriver(FakePlanner(), make_goal(), [], config=PolicyConfig(tangent_span_m=0.0))
     assert d.mpc.follower.cfg.tangent_span_m == 0.0
 

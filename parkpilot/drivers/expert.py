@@ -340,9 +340,9 @@ class ExpertDriver:
 def _make_tracker(params: VehicleParams, pcfg: PlannerConfig, config: ExpertConfig,
                   heading_weight: float | None = None):
     import dataclasses
-    from parkpilot.control import MpcConfig, MpcWeights, PathTracker, SpeedLimits, TrackerConfig
-    sp = pcfg.speed
-    limits = SpeedLimits(max_forward=max(sp.v_road, sp.v_lot), max_reverse=sp.v_reverse)
+    from parkpilot.control import MpcConfig, MpcWeights, PathTracker, TrackerConfig
+    from parkpilot.drivers.planning.speed import tracker_limits
+    limits = tracker_limits(pcfg.speed)
     tcfg = TrackerConfig(speeds=limits)
     weights = MpcWeights()
     if heading_weight is not None:

@@ -168,8 +168,11 @@ class PolicyDriver:
         self.params = params or VehicleParams()
         self.config = config
         self.period = 1.0 / config.planning_hz
+        from parkpilot.drivers.planning.speed import tracker_limits
+        # the expert's speed bounds: the model's plans copy the expert's, at its speeds
         self.mpc = MpcController(self.params, MpcConfig(time_budget_ms=config.mpc_time_budget_ms),
-                                 TrackerConfig(tangent_span_m=float(config.tangent_span_m)))
+                                 TrackerConfig(tangent_span_m=float(config.tangent_span_m),
+                                               speeds=tracker_limits()))
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
         self._thread: threading.Thread | None = None

@@ -40,6 +40,16 @@ class SpeedConfig:
     v_min: float = 0.25                  # floor for the curvature/steering limits (not for stops)
 
 
+def tracker_limits(config: SpeedConfig = SpeedConfig()):
+    """The MPC's speed bounds for plans made with these speeds: the expert's tracker and the policy's MPC
+    (which tracks the model's copy of the expert's plans) share them. A lower cap than the plan's road
+    speed makes the car lag every timed plan: the policy's MPC had the default 3 m/s against 15 km/h,
+    and with the expert's own plan in the model's place (eval --oracle) the car fell 1.5 m behind the
+    plan's 6 s point on long-range cruises."""
+    from parkpilot.control import SpeedLimits
+    return SpeedLimits(max_forward=max(config.v_road, config.v_lot), max_reverse=config.v_reverse)
+
+
 def speed_profile(path: Path, params: VehicleParams, config: SpeedConfig = SpeedConfig(),
                   v_start: float = 0.0) -> np.ndarray:
     """(N,) signed speeds: + forward, - reverse; 0 at cusps and at the end."""
