@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 from parkpilot.drivers.plan_label import PlanLabelConfig, PlanLabeler
 from parkpilot.errors import ConfigError
+from parkpilot.learning.data.features import resample_plan          # numpy and cv2 only, no torch
 from parkpilot.types import EgoState, SensorBundle, Slot, Trajectory
 
 # The plans take effect this long after their observation unless a latency is given (the CPU model's
@@ -74,7 +75,6 @@ class ExpertPlanPlanner:
 
     def plan(self, ego: EgoState, bundle: SensorBundle | None, goal: Slot, *, describe: bool = False
              ) -> OraclePlan:
-        from parkpilot.learning.data.features import resample_plan
         c = self.config
         points = self.labeler.future(self.expert.plan, ego)
         pts = resample_plan(points, c.label.step_s, c.step_s, int(c.count))
