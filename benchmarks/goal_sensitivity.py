@@ -32,7 +32,7 @@ def probe(model_dir: str, data: list[str], episodes: int, streams: int = 4, clip
           frame_stride: int = 5) -> dict:
     model = Planner.load(model_dir).model.eval()
     cfg = ckpt.read_run_config(model_dir, RunConfig)
-    ds = ParkingDataset(data, cfg.data, split="val", progress=False)
+    ds = ParkingDataset(data, cfg.data, split="val", progress=False, images=cfg.model.use_cameras)
     n_eps = min(episodes, len(ds.episodes()))
     sampler = ClipBatchSampler(ds, streams=streams, clip_len=clip_len, frame_stride=frame_stride, shuffle=False,
                                seed=0, drop_last=True, episodes=list(range(n_eps)), random_offset=False)

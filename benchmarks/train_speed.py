@@ -39,7 +39,7 @@ def main() -> None:
     torch.set_num_threads(tc.threads or torch.get_num_threads())
     torch.manual_seed(0)
     t0 = time.perf_counter()
-    ds = ParkingDataset(args.data, run.data, split="train")
+    ds = ParkingDataset(args.data, run.data, split="train", images=run.model.use_cameras)
     index_s = time.perf_counter() - t0
     print(f"dataset: {len(ds)} frames in {len(ds.episodes())} episodes (opened in {index_s:.1f} s)")
 

@@ -6,6 +6,7 @@ import math
 import os
 import shutil
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -68,11 +69,24 @@ def test_samples_follow_the_contract(dataset):
         assert key in info[0], key
     assert info[0]["driver"] == "expert" and info[0]["labels_from"] == "ground_truth"
     # images are RGB: the decoded JPEG (BGR) reversed
-    import cv2
     ep = dataset._episodes[0]
     off, n = ep.a["jpeg_offset"][5, 0], ep.a["jpeg_length"][5, 0]
     bgr = cv2.imdecode(np.asarray(ep.blob()[off:off + n]), cv2.IMREAD_COLOR)
     assert np.array_equal(s["images"][0].permute(1, 2, 0).numpy(), bgr[:, :, ::-1])
+
+
+def test_without_images_the_samples_are_the_same_less_the_images(dataset, recordings, monkeypatch):
+    """For a model with use_cameras = false: no JPEG is decoded, every other field is unchanged."""
+    blind = ParkingDataset([recordings[0].parent], DatasetConfig(), split="all", workers=1, progress=False,
+                           images=False)
+    picks = (0, 7, len(dataset) - 1)
+    seen = [dataset[i] for i in picks]
+    monkeypatch.setattr(cv2, "imdecode", lambda *a, **k: pytest.fail("decoded a JPEG without images"))
+    for i, s in zip(picks, seen):
+        b = blind[i]
+        assert set(s) - set(b) == {"images"}
+        for key in b:
+            assert (b[key] == s[key]) if key == "answer" else torch.equal(b[key], s[key]), key
 
 
 def test_calibrations_and_goal_come_from_the_metadata(dataset, recordings):

@@ -47,7 +47,7 @@ def run(args) -> int:
     data_cfg = planner.run.data
     if args.label_source:
         data_cfg = dataclasses.replace(data_cfg, label_source=args.label_source)
-    dataset = ParkingDataset(args.data, data_cfg, split=args.split)
+    dataset = ParkingDataset(args.data, data_cfg, split=args.split, images=planner.run.model.use_cameras)
     if len(dataset) == 0:
         raise ConfigError(f"no {args.split} frames in the given recordings", field="--data")
     res = evaluate_open_loop(planner.model, dataset, frame_stride=planner.run.train.frame_stride,

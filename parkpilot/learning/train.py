@@ -163,8 +163,9 @@ def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = Fa
     threads = tc.threads or max(1, (os.cpu_count() or 1) // world)
     torch.set_num_threads(threads)
 
-    train_set = ParkingDataset(data, cfg.data, split="train", progress=progress and rank == 0)
-    val_set = ParkingDataset(data, cfg.data, split="val", progress=False)
+    images = cfg.model.use_cameras             # a model without cameras decodes no JPEG
+    train_set = ParkingDataset(data, cfg.data, split="train", progress=progress and rank == 0, images=images)
+    val_set = ParkingDataset(data, cfg.data, split="val", progress=False, images=images)
     if len(train_set) == 0:
         raise ConfigError("no training frames in the given recordings", field="--data")
 

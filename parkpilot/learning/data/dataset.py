@@ -214,11 +214,14 @@ class ParkingDataset(torch.utils.data.Dataset):
 
     def __init__(self, paths_or_dirs, config: DatasetConfig = DatasetConfig(), split: str = "train", *,
                  cache_dir: str | Path | None = None, workers: int | None = None, progress: bool = True,
-                 rehash: bool = False, settings: IndexSettings = IndexSettings()):
+                 rehash: bool = False, settings: IndexSettings = IndexSettings(), images: bool = True):
+        """images=False: samples carry no "images" (for a model built with use_cameras = false), so no
+        JPEG is decoded; the loader then costs a fraction of a camera model's."""
         if split not in SPLITS:
             raise ConfigError(f"expected one of {', '.join(SPLITS)}, got {split!r}", field="split")
         self.config = config
         self.split = split
+        self.images = images
         entries, self.index_stats = index_recordings(paths_or_dirs, cache_dir=cache_dir, settings=settings,
                                                      workers=workers, progress=progress, rehash=rehash)
         seen: dict[str, str] = {}
@@ -317,8 +320,8 @@ class ParkingDataset(torch.utils.data.Dataset):
         pose = np.array([ego.x, ego.y, ego.yaw])
         t = float(a["frame_t"][f])
         fields = describe.decode_fields(a["desc"][f], target=ep.target_label)
-        return {
-            "images": torch.from_numpy(ep.images(f)),
+        sample = {"images": torch.from_numpy(ep.images(f))} if self.images else {}
+        return sample | {
             "intrinsics": torch.from_numpy(ep.intrinsics),
             "cam2ego": torch.from_numpy(ep.cam2ego),
             "ego": torch.from_numpy(ego_vector(ego, ep.vehicle)),
