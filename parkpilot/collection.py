@@ -32,6 +32,7 @@ from parkpilot.types import VehicleParams
 if TYPE_CHECKING:
     from parkpilot.backends import BackendConfig
     from parkpilot.drivers.dagger import DaggerConfig
+    from parkpilot.drivers.oracle import OracleConfig
     from parkpilot.drivers.policy import PolicyConfig
 
 RANGES = ("short", "long", "mixed")
@@ -72,6 +73,8 @@ class CollectConfig:
     target_kinds: tuple[str, ...] = ()
     # driver "dagger" (parkpilot dagger): the policy (`policy`) drives, the expert labels, mixed by beta
     dagger: DaggerConfig | None = None
+    # driver "oracle": its settings (drivers/oracle.py: the plan noise); None: OracleConfig()
+    oracle: OracleConfig | None = None
 
     def __post_init__(self):
         if self.range not in RANGES:
@@ -100,6 +103,8 @@ class CollectConfig:
             raise ConfigError(f"expected kinds among {', '.join(SLOT_KINDS)}, got {bad[0]!r}", field="target_kinds")
         if self.perturb > 0 and self.driver != "expert":
             raise ConfigError("perturbs the expert's demonstrations only", field="perturb")
+        if self.oracle is not None and self.driver != "oracle":
+            raise ConfigError(f"oracle settings with the {self.driver} driver", field="oracle")
 
 
 @dataclass
@@ -169,7 +174,7 @@ def resolved_config(config: CollectConfig) -> dict:
         expert = ExpertConfig(park=config.park, max_replans=(config.dagger or DaggerConfig()).max_replans)
     if config.driver == "oracle":        # so does the oracle's (drivers/oracle.py)
         from parkpilot.drivers.oracle import OracleConfig
-        expert = ExpertConfig(park=config.park, max_replans=OracleConfig().max_replans)
+        expert = ExpertConfig(park=config.park, max_replans=(config.oracle or OracleConfig()).max_replans)
     collect = to_dict(config)
     if config.driver == "expert":        # as before the policy driver existed (--resume compares it)
         for key in ("driver", "policy", "end_still_s"):
@@ -178,6 +183,8 @@ def resolved_config(config: CollectConfig) -> dict:
         collect.pop("perturb", None)
     if not config.target_kinds:          # as before target kinds existed: older run folders still resume
         collect.pop("target_kinds", None)
+    if config.oracle is None:            # as before the oracle had settings
+        collect.pop("oracle", None)
     out = {"collect": collect, "expert": to_dict(expert),
            "planner": to_dict(expert.planner or PlannerConfig(park=config.park)),
            "vehicle": VehicleParams().to_dict()}
@@ -254,9 +261,10 @@ def episode_stack(config: CollectConfig, scene, episode, params: VehicleParams, 
     if config.driver == "oracle":
         from parkpilot.drivers.oracle import ExpertPlanPlanner, OracleConfig
         from parkpilot.drivers.policy import PolicyDriver
-        ocfg = OracleConfig()
+        ocfg = config.oracle or OracleConfig()
         planner = ExpertPlanPlanner(lambda: ExpertDriver.for_episode(
-            scene, episode, params, ExpertConfig(park=config.park, max_replans=ocfg.max_replans)), ocfg)
+            scene, episode, params, ExpertConfig(park=config.park, max_replans=ocfg.max_replans)), ocfg,
+            seed=episode.seed)
         policy = PolicyDriver(planner, episode.target, cameras, params, config.policy, name="oracle")
         return EpisodeStack(Ekf(params), policy, Supervisor(params=params), policy=policy)
     if config.driver in ("policy", "dagger"):
@@ -322,6 +330,8 @@ def run_episode(config: CollectConfig, index: int) -> EpisodeResult:
             extra["policy"] = to_dict(config.policy)
         if config.driver == "dagger":
             extra["dagger"] = to_dict(config.dagger) if config.dagger is not None else {}
+        if config.oracle is not None:     # process replay rebuilds the same plan noise from it
+            extra["oracle"] = to_dict(config.oracle)
         meta = sim_episode_metadata(scene, episode, driver=auto.name, params=params, cameras=vehicle.cameras,
                                     sim_vehicle_config=vehicle.config, extra=extra)
         writer = EpisodeWriter(path, meta)

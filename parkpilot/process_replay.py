@@ -167,8 +167,12 @@ def _episode_stack(reader: EpisodeReader, model) -> _Stack:
         raise _bad(src, "cameras", f"not a camera calibration ({exc})") from None
     # a perturbed demonstration (collect --perturb): the same seeded bursts again
     sigma = (meta.extra.get("perturb") or {}).get("sigma", 0.0) if isinstance(meta.extra.get("perturb"), dict) else 0.0
+    oracle = None
+    if meta.driver == "oracle" and meta.extra.get("oracle") is not None:    # the noisy oracle's settings
+        from parkpilot.drivers.oracle import OracleConfig
+        oracle = _config(OracleConfig, meta.extra["oracle"], src, "extra.oracle")
     try:
-        config = CollectConfig(driver=meta.driver, park=park, policy=policy, perturb=sigma)
+        config = CollectConfig(driver=meta.driver, park=park, policy=policy, perturb=sigma, oracle=oracle)
     except ConfigError as exc:
         raise _bad(src, "extra.perturb", exc.message) from None
     try:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 
 import json
+import math
 import re
 import sys
 from pathlib import Path
@@ -46,6 +47,10 @@ def register(sub) -> None:
                           "30 points at 0.2 s (its training label), through the policy's MPC and supervisor "
                           "(drivers/oracle.py; plans apply 0.1 s late unless --planner-latency); no model, "
                           "no cameras needed")
+    p.add_argument("--oracle-noise", type=float, default=None, metavar="M",
+                   help="with --oracle: a model with a known error; each plan gets a seeded error growing "
+                        "along it, its points M metres from the label on average, persistent from plan to "
+                        "plan (drivers/oracle.py); TSR against M says how good plans must be to park")
     p.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene file (default: scenes/default.toml)")
     p.add_argument("--range", choices=("short", "long"), default="short", help="start distance class")
     p.add_argument("--episodes", type=_int_in(1, 1_000_000), default=10, help="episodes (default 10)")
@@ -114,8 +119,9 @@ def command_line(args) -> str:
     parts = ["parkpilot", "eval", *who,
              "--scene", str(args.scene), "--range", args.range, "--episodes", str(args.episodes), "--seed",
              str(args.seed)]
-    for flag, value in (("--corrupt", args.corrupt), ("--ablate", args.ablate),
-                        ("--planner-latency", args.planner_latency), ("--timeout", args.timeout)):
+    for flag, value in (("--oracle-noise", args.oracle_noise), ("--corrupt", args.corrupt),
+                        ("--ablate", args.ablate), ("--planner-latency", args.planner_latency),
+                        ("--timeout", args.timeout)):
         if value is not None:
             parts += [flag, str(value)]
     if args.corrupt:
@@ -151,11 +157,15 @@ def build_config(args):
         from parkpilot.drivers.policy import PolicyConfig
         latency = ORACLE_LATENCY_S if args.planner_latency is None else args.planner_latency
         policy = PolicyConfig(planning_hz=args.planning_hz, planner_latency_s=latency)
+    oracle = None
+    if args.oracle and args.oracle_noise:
+        from parkpilot.drivers.oracle import OracleConfig
+        oracle = OracleConfig(noise_m=args.oracle_noise)
     judge = JudgeConfig() if args.timeout is None else JudgeConfig(timeout_s=args.timeout)
     return CollectConfig(scene=args.scene, episodes=args.episodes, range=args.range, seed=args.seed,
                          workers=args.workers, out=args.out, keep_all=True, cameras=not args.no_cameras,
                          record=not args.no_record, keep_paths=True, judge=judge,
-                         driver=driver_of(args), policy=policy, vehicle=args.vehicle)
+                         driver=driver_of(args), policy=policy, vehicle=args.vehicle, oracle=oracle)
 
 
 def run(args) -> int:
@@ -178,6 +188,10 @@ def run(args) -> int:
     if args.expert and (args.corrupt or args.ablate or args.planner_latency is not None or args.hide_past):
         raise ConfigError("--corrupt, --ablate, --planner-latency and --hide-past apply to --model only",
                           field="--expert")
+    if args.oracle_noise is not None and not args.oracle:
+        raise ConfigError("applies to --oracle only", field="--oracle-noise")
+    if args.oracle_noise is not None and not (math.isfinite(args.oracle_noise) and args.oracle_noise >= 0):
+        raise ConfigError(f"must be a finite number of metres >= 0, got {args.oracle_noise}", field="--oracle-noise")
     if args.oracle and (args.corrupt or args.ablate or args.hide_past):
         raise ConfigError("--corrupt, --ablate and --hide-past apply to --model only: the oracle sees no "
                           "camera and no past track", field="--oracle")
@@ -187,7 +201,7 @@ def run(args) -> int:
     config = build_config(args)
     meta: dict = {"driver": driver_of(args), "checkpoint": args.model, "ablate": args.ablate,
                   "corrupt": args.corrupt, "corrupt_camera": args.corrupt_camera if args.corrupt else None,
-                  "hide_past": args.hide_past or None,
+                  "hide_past": args.hide_past or None, "oracle_noise_m": args.oracle_noise or None,
                   "planner_latency_s": config.policy.planner_latency_s if config.policy else None,
                   "planning_hz": args.planning_hz if args.model or args.oracle else None,
                   "vehicle": args.vehicle, "command": command_line(args)}
@@ -246,7 +260,8 @@ def print_summary(s: dict, file=None) -> None:
     who = s.get("checkpoint") or ("oracle (the expert's plan through the policy's loop)"
                                   if s.get("driver") == "oracle" else "expert")
     extra = ", ".join(x for x in (f"ablation {s['ablate']}" if s.get("ablate") else "",
-                                  f"corrupt {s['corrupt']} ({s['corrupt_camera']})" if s.get("corrupt") else "") if x)
+                                  f"corrupt {s['corrupt']} ({s['corrupt_camera']})" if s.get("corrupt") else "",
+                                  f"plan noise {s['oracle_noise_m']:g} m" if s.get("oracle_noise_m") else "") if x)
     from parkpilot.commands.collect import plural
     print(f"{who}{' [' + extra + ']' if extra else ''}: {plural(s['episodes'], s['range'] + '-range episode')}, seeds "
           f"{s['seed']}..{s['seed'] + s['episodes'] - 1}", file=file)
