@@ -204,6 +204,36 @@ def test_init_from_starts_a_new_run_from_a_checkpoints_weights(trained, one_epis
     assert len(err) == 2 and "--init-from" in err[0] and "provenance.json" in err[1]
 
 
+def test_warm_start_takes_the_tensors_that_fit_from_another_config(one_episode, tmp_path, capsys):
+    """A camera model warm-started from a no-cameras one: all but the vision is the blind model's (lr ~ 0,
+    so one step leaves it as loaded), the backbone, adapter and sensor cross-attention start fresh."""
+    blind_cfg = tmp_path / "blind.toml"
+    tiny = _config(tmp_path, max_steps=2).read_text()
+    blind_cfg.write_text(tiny.replace("[model]\n", "[model]\nuse_cameras = false\n", 1))
+    blind = tmp_path / "blind"
+    assert cli(["train", "--config", str(blind_cfg), "--data", str(one_episode), "--out", str(blind), "--quiet"]) == 0
+    cfg = _config(tmp_path, name="warm.toml", max_steps=1, lr=1e-12, weight_decay=0.0)
+    out = tmp_path / "warm"
+    assert cli(["train", "--config", str(cfg), "--warm-start", str(blind / "last"), "--data", str(one_episode),
+                "--out", str(out), "--quiet"]) == 0
+    ws = ckpt.read_provenance(out / "last")["warm_start"]
+    from safetensors.torch import load_file
+    a, b = load_file(str(blind / "last" / ckpt.MODEL_FILE)), load_file(str(out / "last" / ckpt.MODEL_FILE))
+    shared = [k for k in a if k in b]
+    assert ws["path"] == str(blind / "last") and ws["tensors_loaded"] == len(shared) > 20
+    assert {"backbone", "adapter"} <= set(ws["fresh"]) and ws["tensors_fresh"] == len(b) - len(shared)
+    assert all(torch.allclose(a[k], b[k], atol=1e-6) for k in shared)
+    assert any(k.startswith("backbone.") for k in b) and not any(k.startswith("backbone.") for k in a)
+    # a new run only, from a checkpoint
+    capsys.readouterr()
+    assert cli(["train", "--resume", "--warm-start", str(blind / "last"), "--data", str(one_episode),
+                "--out", str(out)]) == 2
+    assert cli(["train", "--config", str(cfg), "--warm-start", str(tmp_path), "--data", str(one_episode),
+                "--out", str(tmp_path / "other")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "--warm-start" in err[0] and "provenance.json" in err[1]
+
+
 def test_a_run_is_never_overwritten_and_resume_needs_a_checkpoint(trained, one_episode, tmp_path, capsys):
     assert cli(["train", "--config", str(TINY), "--data", str(one_episode), "--out", str(trained)]) == 2
     assert "already here" in capsys.readouterr().err

@@ -3,6 +3,7 @@
     parkpilot train --config configs/cpu.toml --data recordings/expert --out runs/cpu --max-minutes 90
     parkpilot train --out runs/cpu --resume                     # continue after a kill
     parkpilot train --init-from runs/cpu/best --data ... --out runs/cpu_ft   # fine-tune: a new run
+    parkpilot train --config configs/cpu.toml --warm-start runs/blind/best --data ... --out runs/cpu_ws
     torchrun --nproc_per_node 2 -m parkpilot train ...          # DistributedDataParallel (gloo on CPU)
 
 Writes into --out: config.toml (resolved), train_log.csv / val_log.csv, curves.png (tensorboard/ when
@@ -26,6 +27,9 @@ def register(sub) -> None:
     p.add_argument("--init-from", default=None, metavar="CKPT",
                    help="start a new run from this checkpoint's weights (fine-tuning: its model and data "
                         "config, the train config of --config, a fresh optimizer and schedule)")
+    p.add_argument("--warm-start", default=None, metavar="CKPT",
+                   help="start a new run of --config's model from the tensors of CKPT that fit it by name and "
+                        "shape, the rest fresh (a camera model from a no-cameras one), with CKPT's tokenizer")
     p.add_argument("--max-minutes", type=float, default=None, help="stop (and checkpoint) after M minutes")
     p.add_argument("--seed", type=int, default=None, help="override train.seed")
     p.add_argument("--llm", default=None, metavar="PATH",
@@ -67,7 +71,8 @@ def run(args) -> int:
     if not args.data:
         raise ConfigError("give the recordings to train on", field="--data")
     result = train(cfg, args.data, args.out, resume=args.resume, max_minutes=args.max_minutes, llm=args.llm,
-                   init_from=args.init_from, label_source=args.label_source, progress=not args.quiet)
+                   init_from=args.init_from, label_source=args.label_source, warm_start=args.warm_start,
+                   progress=not args.quiet)
     if args.json:
         print(json.dumps(result, default=str))
     return 0

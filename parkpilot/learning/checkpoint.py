@@ -162,6 +162,25 @@ def load_weights(folder: str | Path, model: torch.nn.Module, *, map_location: st
     model.load_state_dict(state, strict=True)
 
 
+def load_matching_weights(folder: str | Path, model: torch.nn.Module, *, map_location: str = "cpu"
+                          ) -> tuple[list[str], list[str]]:
+    """A warm start across configs: load each tensor of the checkpoint whose name and shape `model` has
+    (e.g. everything but the vision of a no-cameras model into a camera model); the rest of `model` keeps
+    its fresh initialisation. -> (names loaded, names left fresh). One-line CheckpointError when no tensor
+    fits or one that fits holds NaN or inf."""
+    path = Path(folder) / MODEL_FILE
+    state = dequantize(load_tensors(path, map_location))
+    own = model.state_dict()
+    take = {k: v for k, v in state.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
+    if not take:
+        raise CheckpointError("no tensor of this checkpoint fits the model (another architecture?)", source=str(path))
+    bad = next((k for k, v in take.items() if v.is_floating_point() and not torch.isfinite(v).all()), None)
+    if bad is not None:
+        raise CheckpointError(f"tensor {bad} holds NaN or inf", source=str(path))
+    model.load_state_dict(take, strict=False)
+    return sorted(take), sorted(k for k in own if k not in take)
+
+
 def load_train_state(folder: str | Path) -> tuple[dict, dict[str, torch.Tensor]]:
     folder = Path(folder)
     try:

@@ -123,17 +123,27 @@ def _detach(memory):
 
 def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = False,
           max_minutes: float | None = None, llm: str | None = None, init_from: str | Path | None = None,
-          label_source: str | None = None, progress: bool = True, log=print) -> dict:
+          label_source: str | None = None, warm_start: str | Path | None = None, progress: bool = True,
+          log=print) -> dict:
     """Train; returns the figures of the last validation (also in provenance.json).
 
     `init_from`: a new run that starts from a checkpoint's weights (fine-tuning, a warm restart of the
     schedule, DAgger rounds): the model and data sections come from that checkpoint (the weights and
     labels must fit), the train section from `run`; the optimizer and schedule start afresh.
-    `label_source`: overrides data.label_source (of `run`, or of the `init_from` checkpoint)."""
+    `label_source`: overrides data.label_source (of `run`, or of the `init_from` checkpoint).
+    `warm_start`: a new run of `run`'s own model that starts from the checkpoint's tensors it has by name
+    and shape (checkpoint.load_matching_weights: a camera model from a no-cameras one), the rest fresh;
+    the checkpoint's tokenizer, so the language model's embeddings fit."""
     rank, world, device = _dist_info()
     out = Path(out)
     last_dir = out / LAST
     init_dir = Path(init_from) if init_from else None
+    warm_dir = Path(warm_start) if warm_start else None
+    if warm_dir is not None and (resume or init_dir is not None or llm):
+        raise ConfigError("--warm-start starts a new run of --config's model; drop --resume/--init-from/--llm",
+                          field="--warm-start")
+    if warm_dir is not None:
+        ckpt.read_provenance(warm_dir)                       # a parkpilot checkpoint, or one line why not
     if resume and init_dir is not None:
         raise ConfigError("--resume continues a run; --init-from starts a new one: give one", field="--init-from")
     if resume:
@@ -172,8 +182,12 @@ def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = Fa
     weights_dir = last_dir if resume else init_dir        # None: a fresh model
     tokenizer = None
     if cfg.model.use_language:
+        # a warm start keeps its checkpoint's tokenizer (the embeddings it loads are that vocabulary's)
+        warm_tokenizer = ckpt.load_tokenizer(warm_dir) if warm_dir is not None else None
         if weights_dir is not None:
             tokenizer = ckpt.load_tokenizer(weights_dir)
+        elif warm_tokenizer is not None:
+            tokenizer = warm_tokenizer
         elif cfg.model.language.pretrained:
             tokenizer = None                 # the model loads the pretrained folder's own tokenizer
         else:
@@ -213,6 +227,13 @@ def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = Fa
                               "steps": parent.get("steps"), "samples": parent.get("samples"),
                               "train_minutes": parent.get("train_minutes")}
         log(f"starting from the weights of {init_dir} ({parent.get('steps')} steps)")
+    if warm_dir is not None:
+        loaded, fresh = ckpt.load_matching_weights(warm_dir, model, map_location=str(device))
+        fresh_parts = sorted({k.split(".")[0] for k in fresh})
+        state["warm_start"] = {"path": str(warm_dir), "git_commit": ckpt.read_provenance(warm_dir).get("git_commit"),
+                               "tensors_loaded": len(loaded), "tensors_fresh": len(fresh), "fresh": fresh_parts}
+        log(f"warm start from {warm_dir}: {len(loaded)} tensors loaded, {len(fresh)} fresh "
+            f"({', '.join(fresh_parts) or 'none'})")
     if resume:
         ckpt.load_weights(last_dir, model, map_location=str(device))
         saved, tensors = ckpt.load_train_state(last_dir)
@@ -356,7 +377,7 @@ def _provenance(cfg: RunConfig, data_files: list, state: dict, figures: dict, wo
     import platform
     return {"git_commit": ckpt.git_commit(), "seed": cfg.train.seed, "steps": state["step"],
             "epoch": state["epoch"], "samples": state["samples"], "train_minutes": state["elapsed_s"] / 60,
-            "init_from": state.get("init_from"),
+            "init_from": state.get("init_from"), "warm_start": state.get("warm_start"),
             "world_size": world, "data": data_files, "figures": figures, "torch": torch.__version__,
             "machine": platform.platform(), "cpu_count": os.cpu_count(),
             "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
