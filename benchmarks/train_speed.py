@@ -53,6 +53,10 @@ def main() -> None:
     sampler = ClipBatchSampler(ds, streams=tc.batch_streams, clip_len=tc.clip_len, frame_stride=tc.frame_stride,
                                shuffle=True, seed=0, drop_last=True)
     batches = list(sampler)[: args.steps + args.warmup]
+    if len(batches) <= args.warmup:
+        # too few training episodes for this many streams: say so instead of timing nothing
+        raise SystemExit(f"train_speed: the data gives {len(batches)} batches of {tc.batch_streams} streams, "
+                         f"fewer than --warmup {args.warmup} + 1; give more episodes (--data) or fewer streams")
     loader_kw = dict(batch_sampler=batches, collate_fn=collate, num_workers=tc.workers,
                      worker_init_fn=_worker_init)
     t0 = time.perf_counter()
