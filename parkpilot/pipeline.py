@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -40,7 +41,9 @@ RANGES = ("short", "long")
 @dataclass(frozen=True)
 class PipelineConfig:
     scene: str = "scenes/default.toml"
-    episodes: int = 200                 # expert demonstrations (mixed range: short and long alternate)
+    episodes: int = 200                 # expert demonstrations
+    range: str = "mixed"                # of the demonstrations: short | long | mixed (short and long alternate)
+    perturb: float = 0.0                # collect --perturb SIGMA: DART-style bursts on the expert's commands
     seed: int = 0
     workers: int = 2                    # collect / eval worker processes
     train_config: str = "configs/cpu.toml"
@@ -70,6 +73,13 @@ class PipelineConfig:
         if not 0.0 <= self.planner_latency_s < 10.0:
             raise ConfigError(f"expected 0 <= planner_latency_s < 10, got {self.planner_latency_s}",
                               field="pipeline.planner_latency_s")
+        from parkpilot.collection import RANGES as COLLECT_RANGES
+        if self.range not in COLLECT_RANGES:
+            raise ConfigError(f"expected one of {', '.join(COLLECT_RANGES)}, got {self.range!r}",
+                              field="pipeline.range")
+        if isinstance(self.perturb, bool) or not isinstance(self.perturb, (int, float)) \
+                or not (math.isfinite(self.perturb) and self.perturb >= 0):
+            raise ConfigError(f"expected a finite number >= 0, got {self.perturb!r}", field="pipeline.perturb")
         from parkpilot.learning.ship import SCHEMES
         if self.weights not in SCHEMES:
             raise ConfigError(f"expected one of {', '.join(SCHEMES)}, got {self.weights!r}", field="pipeline.weights")
@@ -146,8 +156,8 @@ class Pipeline:
         from parkpilot.collection import CollectConfig, collect
         c = self.config
         data = self.out / "data"
-        config = CollectConfig(scene=str(resolve(c.scene)), episodes=c.episodes, range="mixed", seed=c.seed,
-                               workers=c.workers, out=str(data))
+        config = CollectConfig(scene=str(resolve(c.scene)), episodes=c.episodes, range=c.range, seed=c.seed,
+                               workers=c.workers, out=str(data), perturb=c.perturb)
         resume = (data / "collect_config.toml").exists()
         results, _ = collect(config, progress=self.progress, log=True, resume=resume)
         summary = json.loads((data / "summary.json").read_text())
@@ -252,6 +262,9 @@ def evaluate(folder: Path, rng: str, episodes: int, *, seed: int, workers: int, 
         if model is not None:
             args += ["--model", str(model), "--planner-latency", str(planner_latency_s)]
             args += ["--hide-past"] if hide_past else []
+            from parkpilot.commands.eval import check_ablation
+            if not check_ablation(str(model), None)["use_cameras"]:
+                args.append("--no-cameras")          # a model that sees none: rendering them is wasted time
         else:
             args += ["--expert", "--no-cameras", "--no-record"]
         if timeout_s > 0:

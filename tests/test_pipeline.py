@@ -18,6 +18,8 @@ TINY_PIPELINE = """
 [pipeline]
 scene = "scenes/compact.toml"
 episodes = 1
+range = "short"
+perturb = 0.3
 seed = 0
 workers = 1
 train_config = "{train}"
@@ -45,6 +47,8 @@ def test_pipeline_runs_every_stage_and_reports(pipeline_run):
     state = json.loads((out / "pipeline.json").read_text())
     assert all(state["stages"][s]["done"] for s in ("collect", "train", "ship", "eval", "report"))
     assert state["stages"]["collect"]["episodes"] == 1
+    collected = (out / "data" / "collect_config.toml").read_text()       # the pipeline's range and perturb
+    assert 'range = "short"' in collected and "perturb = 0.3" in collected
     assert (out / "train" / "last" / "model.safetensors").exists()
     prov = ckpt.read_provenance(out / "model")
     assert prov["shipped"]["weights"] == "int8"
@@ -85,10 +89,13 @@ def test_pipeline_refuses_other_config_and_foreign_folder(pipeline_run, tmp_path
     assert main(["pipeline", "--config", str(cfg), "--out", str(tmp_path / "x")]) == 2
     assert "notes.txt" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"
-    bad.write_text("[pipeline]\nweights = 'int4'\n")
-    assert main(["pipeline", "--config", str(bad), "--out", str(tmp_path / "y")]) == 2
-    assert "pipeline.weights" in capsys.readouterr().err
-    assert not (tmp_path / "y").exists()
+    for line, field in (("weights = 'int4'", "pipeline.weights"), ("range = 'medium'", "pipeline.range"),
+                        ("perturb = -0.1", "pipeline.perturb"), ("perturb = true", "pipeline.perturb")):
+        bad.write_text(f"[pipeline]\n{line}\n")
+        assert main(["pipeline", "--config", str(bad), "--out", str(tmp_path / "y")]) == 2
+        err = capsys.readouterr().err
+        assert field in err and len(err.strip().splitlines()) == 1, (line, err)
+        assert not (tmp_path / "y").exists()
 
 
 @pytest.mark.parametrize("scheme, tol, ratio", [("int8", 0.02, 3.0), ("fp16", 1e-3, 1.8)])
