@@ -29,8 +29,10 @@ def worker_env() -> dict[str, str]:
     """The environment variables of a worker that is one of many, for workers that are not children of
     this process (Ray tasks: runtime_env env_vars, set before the worker imports anything): one
     BLAS/OpenMP thread unless this process asks for another number, as single_threaded_workers gives,
-    and no display or audio device (headless episodes)."""
+    the same CPU kernels as this process (cpu_kernels.py), and no display or audio device (headless episodes)."""
     env = {var: os.environ.get(var) or "1" for var in _THREAD_VARS}
+    from parkpilot.cpu_kernels import VARIABLES
+    env.update({var: os.environ[var] for var in VARIABLES if os.environ.get(var)})   # before numpy loads
     for var, value in (("SDL_VIDEODRIVER", "dummy"), ("SDL_AUDIODRIVER", "dummy"),
                        ("PYGAME_HIDE_SUPPORT_PROMPT", "1")):
         env[var] = os.environ.get(var) or value
