@@ -9,7 +9,8 @@ differs from the recording:
   OPENBLAS_CORETYPE=Haswell keeps the AVX2 ones, which run on every x86-64 CPU with AVX2 and FMA;
 - numpy's own SIMD loops (sin, cos, arctan2, ... in the planner and tracker) take their AVX-512 targets:
   NPY_DISABLE_CPU_FEATURES switches those targets off, leaving the AVX2 (X86_V3) ones.
-For arrays of this size neither costs anything measurable. Both are read when the library loads, so they
+The arrays here are small (the EKF's states, plans of a few hundred points), where a wider vector
+unit gains little; the speed cost was not measured separately. Both are read when the library loads, so they
 must be set before numpy is imported: parkpilot/__init__.py calls `pin_cpu_kernels` first thing; spawned
 workers inherit them, and workers that are not this process's children (Ray) get them through
 workers.worker_env. A value the user set is kept. torch is left alone (its kernels decide training speed),
