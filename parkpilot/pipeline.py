@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import shutil
 import subprocess
 import sys
@@ -73,13 +72,11 @@ class PipelineConfig:
         if not 0.0 <= self.planner_latency_s < 10.0:
             raise ConfigError(f"expected 0 <= planner_latency_s < 10, got {self.planner_latency_s}",
                               field="pipeline.planner_latency_s")
-        from parkpilot.collection import RANGES as COLLECT_RANGES
-        if self.range not in COLLECT_RANGES:
-            raise ConfigError(f"expected one of {', '.join(COLLECT_RANGES)}, got {self.range!r}",
-                              field="pipeline.range")
-        if isinstance(self.perturb, bool) or not isinstance(self.perturb, (int, float)) \
-                or not (math.isfinite(self.perturb) and self.perturb >= 0):
-            raise ConfigError(f"expected a finite number >= 0, got {self.perturb!r}", field="pipeline.perturb")
+        from parkpilot.collection import CollectConfig
+        try:                            # the collect stage's own checks, at load time rather than at that stage
+            CollectConfig(range=self.range, perturb=self.perturb)
+        except ConfigError as exc:
+            raise ConfigError(exc.message, field=f"pipeline.{exc.field}") from None
         from parkpilot.learning.ship import SCHEMES
         if self.weights not in SCHEMES:
             raise ConfigError(f"expected one of {', '.join(SCHEMES)}, got {self.weights!r}", field="pipeline.weights")
