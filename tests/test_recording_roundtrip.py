@@ -248,3 +248,47 @@ def test_schemas_are_in_the_subset_foxglove_reads(tmp_path):
     assert len(summary.schemas) >= 13
     for schema in summary.schemas.values():
         _check_foxglove_schema(json.loads(schema.data), schema.name)
+
+
+# --- the vectorized number lists of the codec (expert plans, covariances) --------------------------
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+from parkpilot.recording import codec  # noqa: E402
+
+
+def _same_list(a: list, b: list) -> bool:
+    return len(a) == len(b) and all(
+        (x is None and y is None) or (x is not None and y is not None and x == y
+                                      and math.copysign(1.0, x) == math.copysign(1.0, y)) for x, y in zip(a, b))
+
+
+def _python_round(values, digits):
+    return [None if not math.isfinite(v) else round(v, digits) for v in map(float, values)]
+
+
+_floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
+# halves of the last kept digit and their neighbours, where a product's rounding could cross the half
+_near_halves = st.builds(lambda k, step: float(np.nextafter((k + 0.5) / 1000.0, math.copysign(math.inf, step)))
+                         if step else (k + 0.5) / 1000.0,
+                         st.integers(-10**9, 10**9), st.sampled_from([-1, 0, 1]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.one_of(_floats, _near_halves), max_size=40))
+def test_round_nums_is_pythons_round_bit_for_bit(values):
+    assert _same_list(codec.round_nums(np.array(values, float), 3), _python_round(values, 3))
+
+
+def test_round_nums_on_every_half_between_two_metres():
+    # every millimetre tie (exact or not in binary) of [-2, 2] m, and the values next to each
+    k = np.arange(-2000, 2000)
+    for v in ((k + 0.5) / 1000.0, np.nextafter((k + 0.5) / 1000.0, np.inf),
+              np.nextafter((k + 0.5) / 1000.0, -np.inf), k / 1000.0):
+        assert _same_list(codec.round_nums(v, 3), _python_round(v, 3))
+
+
+@given(st.lists(_floats, max_size=40))
+def test_number_lists_keep_every_float_and_null_the_rest(values):
+    want = [v if math.isfinite(v) else None for v in values]
+    assert _same_list(codec._nums(np.array(values, float)), want)

@@ -81,6 +81,36 @@ def _num(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def _nums(values) -> list[float | None]:
+    """`[_num(v) for v in values]` for an array, without a Python call per element (the same floats)."""
+    a = np.asarray(values, float).ravel()
+    out = a.tolist()
+    if not np.isfinite(a).all():
+        out = [v if math.isfinite(v) else None for v in out]
+    return out
+
+
+def round_nums(values, digits: int) -> list[float | None]:
+    """`[_num(round(v, digits)) for v in values]`, vectorized, bit for bit.
+
+    Python's round(v, d) is the double nearest the decimal rounding (half to even) of v's exact binary
+    value. np.rint(v * 10**d) / 10**d is the same wherever the product's own rounding cannot have moved
+    it across (or onto) a half: the division is correctly rounded, like round()'s final conversion, and
+    rint rounds half to even. The few elements that lie within a few ulps of a half, or are too large for
+    the product to be exact enough, are rounded by round() itself."""
+    a = np.asarray(values, float).ravel()
+    scale = 10.0 ** digits
+    with np.errstate(over="ignore", invalid="ignore"):
+        y = a * scale
+        r = np.rint(y)
+        doubtful = ~(np.abs(np.abs(y - r) - 0.5) > 8.0 * np.spacing(np.abs(y))) | ~(np.abs(y) < 2.0 ** 50)
+    out = (r / scale).tolist()
+    for i in np.flatnonzero(doubtful).tolist():
+        v = float(a[i])
+        out[i] = round(v, digits) if math.isfinite(v) else None
+    return out
+
+
 def _f(v: Any, missing: float = math.nan) -> float:
     return missing if v is None else float(v)
 
@@ -165,7 +195,7 @@ def encode_ego(e: EgoState) -> dict:
             "v": _num(e.v), "yaw_rate": _num(e.yaw_rate), "accel": _num(e.accel),
             "steering_wheel_angle": _num(e.steering_wheel_angle), "wheel_angle": _num(e.wheel_angle),
             "throttle": _num(e.throttle), "brake": _num(e.brake), "gear": Gear(e.gear).value,
-            "cov": [_num(v) for v in cov.ravel()], "cov_shape": list(cov.shape) if e.cov is not None
+            "cov": _nums(cov), "cov_shape": list(cov.shape) if e.cov is not None
             else [], "cov_labels": [str(s) for s in e.cov_labels]}
 
 
@@ -208,7 +238,7 @@ def encode_expert_plan(p: ExpertPlan) -> dict:
     # flat x and y lists (Foxglove: no arrays of arrays), rounded to the millimetre: 50 Hz x 80 points
     pts = np.asarray(p.points, float).reshape(-1, 2)
     return {"timestamp": stamp(p.t), "t": p.t, "step_s": float(p.step_s),
-            "x": [_num(round(v, 3)) for v in pts[:, 0]], "y": [_num(round(v, 3)) for v in pts[:, 1]],
+            "x": round_nums(pts[:, 0], 3), "y": round_nums(pts[:, 1], 3),
             "perturbed": bool(p.perturbed), "steer_offset": _num(p.steer_offset),
             "pedal_offset": _num(p.pedal_offset)}
 
