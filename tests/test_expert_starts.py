@@ -111,3 +111,81 @@ def test_a_forward_leg_drifting_in_heading_is_replanned(default_scene):
 def test_a_forward_leg_within_the_heading_limit_is_not_replanned(default_scene):
     ex, stub = _drift(default_scene, 2.0)
     assert stub.paths == 1 and ex.replans == 0
+
+
+# --- a start facing away from its route: a turn on the spot -------------------------------------------
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+from parkpilot.drivers.planning.turn_round import DONE_RAD, multi_point_turn  # noqa: E402
+from parkpilot.geometry import wrap_angle  # noqa: E402
+
+
+def _flipped_long(scene, seed):
+    ep = sample_episode(scene, seed, EpisodeConfig(distance_class="long"), P)
+    s = ep.start
+    return ep, Pose2(s.x, s.y, wrap_angle(s.yaw + math.pi))
+
+
+def test_a_start_facing_away_from_its_route_turns_round_on_the_spot(default_scene):
+    ep, start = _flipped_long(default_scene, 1)
+    planner = ParkingPlanner(default_scene, ep.parked, P)
+    plan = planner.plan(start, ep.target)
+    assert plan.info["turned_round"]
+    path = plan.path
+    # a multi-point turn within the first few metres (the 7 m road is too narrow for a U-turn), then the
+    # route the other way: a third of the way the car faces, which goes round the lot
+    early = [int(c) for c in path.cusps if path.s[c] < 20.0]
+    assert len(early) >= 2
+    assert np.all(np.abs(path.curvature[:early[-1]]) <= 1.0 / P.min_turn_radius + 1e-9)
+    assert abs(wrap_angle(float(path.yaw[early[-1]]) - start.yaw)) > math.radians(90.0)
+    away = path.xy[path.index_at(20.0)] - (start.x, start.y)           # and off the way it came from
+    assert away @ (math.cos(start.yaw), math.sin(start.yaw)) < -5.0
+    ahead, _ = planner._cruise(start, default_scene.graph.slot_access(ep.target), turn_round=False)
+    assert path.length < 0.5 * ahead.length
+    assert planner.checker.free(path.poses, 0.0)
+    end = path.end_pose()
+    assert math.hypot(end.x - plan.goal.x, end.y - plan.goal.y) < 0.05
+
+
+def test_a_start_facing_its_route_does_not_turn_round(default_scene):
+    ep = sample_episode(default_scene, 1, EpisodeConfig(distance_class="long"), P)
+    plan = ParkingPlanner(default_scene, ep.parked, P).plan(ep.start, ep.target)
+    assert not plan.info["turned_round"]
+    assert not any(plan.path.s[c] < 20.0 for c in plan.path.cusps)
+
+
+def _road(width):
+    """hits() of a straight road along x, `width` m between its kerbs, for the car's footprint."""
+    from parkpilot.drivers.planning.collision import footprint_corners
+
+    def hits(poses):
+        corners = footprint_corners(np.asarray(poses), P, 0.0)          # (K, 4, 2)
+        return np.abs(corners[..., 1]).max(axis=1) > 0.5 * width
+    return hits
+
+
+def test_a_turn_in_open_space_is_one_move():
+    turn = multi_point_turn(Pose2(0.0, 0.0, 0.0), math.pi, 5.0, lambda p: np.zeros(len(p), bool), 1)
+    assert turn is not None and len(turn.cusps) == 0
+    assert abs(wrap_angle(float(turn.yaw[-1]) - math.pi)) <= DONE_RAD + 1e-9
+
+
+def test_a_road_narrower_than_the_car_is_long_cannot_be_turned_in():
+    assert multi_point_turn(Pose2(0.0, 0.0, 0.0), math.pi, 4.3, _road(4.0), 1) is None
+
+
+@settings(max_examples=40, deadline=None)
+@given(width=st.floats(6.0, 12.0), side=st.sampled_from([1, -1]), yaw0=st.floats(-0.2, 0.2))
+def test_a_turn_in_a_road_stays_on_it_and_ends_facing_the_other_way(width, side, yaw0):
+    hits = _road(width)
+    turn = multi_point_turn(Pose2(0.0, 0.0, yaw0), math.pi, 1.08 * P.min_turn_radius, hits, side)
+    if turn is None:                       # the narrowest roads need more moves than a turn may take
+        assert width < 7.0
+        return
+    assert not hits(turn.poses).any()
+    assert abs(wrap_angle(float(turn.yaw[-1]) - math.pi)) <= DONE_RAD + 1e-9
+    # moves alternate forward and reverse, every one turning the car the same way
+    d = turn.direction[:-1]
+    assert np.all(d[np.r_[0, turn.cusps]] == np.where(np.arange(len(turn.cusps) + 1) % 2 == 0, 1, -1))
+    assert np.all(np.sign(np.diff(np.unwrap(turn.yaw))) * side >= 0)

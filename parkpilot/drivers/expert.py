@@ -290,9 +290,8 @@ class ExpertDriver:
         plan = self.plan
         path = plan.path
         # Where along the plan the car is (a window around the last index, so loops can't confuse it).
-        lo = max(self._idx - 20, 0)
-        hi = min(self._idx + 200, len(path))
-        self._idx = path.nearest(ego.x, ego.y, lo, hi)
+        lo, hi = self._search_window(path)
+        self._idx = path.nearest(ego.x, ego.y, lo, hi, yaw=ego.yaw)
         phase = int(path.phase[self._idx])
         if phase == FINAL:
             return
@@ -314,6 +313,21 @@ class ExpertDriver:
             return
         self.replans += 1
         self._set_plan(new, ego.t, f"replan ({err})")
+
+    def _search_window(self, path) -> tuple[int, int]:
+        """Where along the plan to look for the car: around the last index, and on a path with cusps within
+        the move the tracker is on. The moves of a turn on the spot cover the same few metres of road,
+        each with the car turned a little further: the nearest point of the next move would put the car
+        tens of degrees off its path and trigger a replan."""
+        lo, hi = max(self._idx - 20, 0), min(self._idx + 200, len(path))
+        fol = getattr(self.tracker, "follower", None)
+        cusps = path.cusps
+        if fol is None or not len(cusps) or len(fol.segments) != len(cusps) + 1:
+            return lo, hi
+        a = int(cusps[fol.index - 1]) if fol.index > 0 else 0
+        b = int(cusps[fol.index]) + 1 if fol.index < len(cusps) else len(path)
+        lo, hi = max(lo, a), min(hi, b)
+        return (lo, hi) if lo < hi else (a, b)
 
     def _replan_reason(self, ego: EgoState, phase: int) -> str | None:
         """Why the car should plan again from where it is (None: it need not): off the path by more

@@ -64,10 +64,10 @@ class PlanLabeler:
     def future(self, plan, ego) -> np.ndarray:
         path = plan.path
         if plan is not self._plan:                 # a new plan starts where the car is: search it all once
-            self._plan, self._idx = plan, path.nearest(ego.x, ego.y)
+            self._plan, self._idx = plan, path.nearest(ego.x, ego.y, yaw=ego.yaw)
         else:
             lo, hi = max(self._idx - 20, 0), min(self._idx + 200, len(path))
-            self._idx = path.nearest(ego.x, ego.y, lo, hi)
+            self._idx = path.nearest(ego.x, ego.y, lo, hi, yaw=ego.yaw)
         s = path.s
         self.offset_m = float(math.hypot(ego.x - path.xy[self._idx, 0], ego.y - path.xy[self._idx, 1]))
         nxt = [int(k) for k in path.cusps if k > self._idx]

@@ -86,10 +86,17 @@ class Path:
     def index_at(self, s: float) -> int:
         return int(np.clip(np.searchsorted(self.s, s), 0, len(self) - 1))
 
-    def nearest(self, x: float, y: float, lo: int = 0, hi: int | None = None) -> int:
-        """Index of the nearest point within [lo, hi)."""
+    def nearest(self, x: float, y: float, lo: int = 0, hi: int | None = None, yaw: float | None = None) -> int:
+        """Index of the nearest point within [lo, hi). Given the car's `yaw`, of the points the car could be
+        at, heading within 90 deg of it (all of them if none is): where a path doubles back over the same
+        ground (a turn on the spot, then the route back past the start), the nearest point may be one the
+        car passes facing the other way."""
         hi = len(self) if hi is None else hi
         d = np.hypot(self.xy[lo:hi, 0] - x, self.xy[lo:hi, 1] - y)
+        if yaw is not None:
+            facing = np.cos(self.yaw[lo:hi] - yaw) > 0.0
+            if facing.any() and not facing.all():
+                d = np.where(facing, d, np.inf)
         return lo + int(np.argmin(d))
 
 

@@ -2,7 +2,9 @@
 
 1. Cruise: a directed route along the road/aisle graph to the slot's access point and a little past it,
    smoothed within the corridors (route.py). If the car starts too close to a corner to take it at its
-   turning radius, a Reeds-Shepp join takes it onto the route a few metres on.
+   turning radius, a Reeds-Shepp join takes it onto the route a few metres on. A car that faces away
+   from a much shorter way on behind it turns round on the spot first (a multi-point turn,
+   turn_round.py) and joins the route the other way.
 2. Manoeuvre: from a hand-over pose on the cruise path (many of them, every `handover_step_m` from
    `handover_back_m` before the access point to the end of the route, plus the car's own pose), a
    Reeds-Shepp path (every family, several turning radii) to a pre-goal pose, then a straight runway
@@ -38,7 +40,8 @@ import shapely
 from parkpilot.drivers.planning.collision import CollisionChecker, footprint_corners
 from parkpilot.drivers.planning.path import (CRUISE_LOT, CRUISE_ROAD, FINAL, MANOEUVRE, Path, concat,
                                              polyline_curvature, straight)
-from parkpilot.drivers.planning.route import Corridor, RouteConfig, cruise_path
+from parkpilot.drivers.planning.route import Corridor, RouteConfig, cruise_path, directed_route
+from parkpilot.drivers.planning.turn_round import multi_point_turn
 from parkpilot.drivers.planning.speed import SpeedConfig, speed_profile
 from parkpilot.errors import PlanningError
 from parkpilot.geometry import Pose2, wrap_angle
@@ -51,6 +54,12 @@ SETTLE = "reverse_settle"        # parallel slots: reverse in behind the goal, t
 # can't fit. A constant, not a PlannerConfig field: the planner's settings are part of collect's
 # resolved configuration, and a new field would stop older run folders from resuming.
 PARALLEL_RUNWAYS_M = (1.0, 0.7, 0.5)
+# Turning round (_turn_round), constants for the same reason: a turn on the spot is planned only where the
+# way on behind the car is this much shorter than the way it faces, m; and its radii, gentle first
+# (x VehicleParams.min_turn_radius).
+TURN_ROUND_SAVING_M = 30.0
+TURN_ROUND_RADII = ((1.2, 0.0), (1.08, 4.0))       # (factor, extra cost in m)
+TURN_ROUND_LEVEL_COST_M = 4.0                      # per margin level tighter than the first
 
 
 @dataclass(frozen=True)
@@ -141,7 +150,15 @@ class ParkingPlanner:
         if access is None:
             raise PlanningError(f"slot {target.row}{target.index} opens onto no aisle", field="target_slot")
         cruise, s_access = self._cruise(start, access)
-        plan = self._search(start, target, cruise, s_access, v_start)
+        try:
+            plan = self._search(start, target, cruise, s_access, v_start)
+        except PlanningError:
+            if not self._turned:
+                raise
+            # no manoeuvre from the turned route: the way the car faces, however long
+            cruise, s_access = self._cruise(start, access, turn_round=False)
+            plan = self._search(start, target, cruise, s_access, v_start)
+        plan.info["turned_round"] = self._turned
         plan.info["plan_s"] = time.perf_counter() - t0
         plan.info["route_m"] = cruise.length if cruise is not None else 0.0
         return plan
@@ -185,11 +202,15 @@ class ParkingPlanner:
         return not self._hits(poses, margin).any()
 
     # --- cruise ---------------------------------------------------------------------------------------
-    def _cruise(self, start: Pose2, access) -> tuple[Path | None, float]:
+    def _cruise(self, start: Pose2, access, turn_round: bool = True) -> tuple[Path | None, float]:
         """The cruise path and the arc length of the access point on it. A car that starts too close to
         a corner to take it (the smoothed route would need more than full lock, or clips a curb) first
         backs up straight a little; failing that, a Reeds-Shepp join takes it onto the route."""
         route = cruise_path(self.scene, start, access, self.corridor, self.config.route)
+        turned = self._turn_round(start, access, route) if turn_round else None
+        self._turned = turned is not None
+        if turned is not None:
+            return turned
         if route is None:
             return None, 0.0
         if self._start_ok(route.path):
@@ -206,8 +227,8 @@ class ParkingPlanner:
             rev = self._phase_by_place(rev)
             path = concat([rev, r2.path])
             return path, r2.s_access + (path.length - r2.path.length)
-        path = self._fix_start(route.path, start)
-        return path, route.s_access + (path.length - route.path.length)
+        path = self._join(route.path, start) or route.path   # else drive it as well as the car can; the
+        return path, route.s_access + (path.length - route.path.length)  # tracker will cut what it must
 
     def _start_ok(self, path: Path) -> bool:
         kmax = 1.0 / (self.params.min_turn_radius * self.config.start_join_radius_factor)
@@ -220,9 +241,52 @@ class ParkingPlanner:
         inside = self.corridor.in_lot(p.xy)
         return Path(p.xy, p.yaw, p.direction, p.curvature, np.where(inside, CRUISE_LOT, CRUISE_ROAD).astype(np.int8))
 
-    def _fix_start(self, path: Path, start: Pose2) -> Path:
-        """If the smoothed route needs more curvature near the start than the car has (it starts right
-        at a corner), join it a little further on with a Reeds-Shepp path instead."""
+    def _turn_round(self, start: Pose2, access, route) -> tuple[Path, float] | None:
+        """A car facing away from its route (the way on behind it is TURN_ROUND_SAVING_M shorter than the
+        way it faces, or the only one): a multi-point turn on the spot (turn_round.py), then a Reeds-Shepp
+        join onto the route the other way. Of the turns that fit (every margin level, radius and side),
+        the cheapest: its length, its stops, and a cost for each tighter margin and radius. None where the
+        way it faces is about as short, no route leads the other way (a one-way lane), or no turn fits (the
+        car then takes the way it faces, however long)."""
+        cfg = self.config
+        ahead = route.s_access if route is not None else math.inf
+        flipped = Pose2(start.x, start.y, wrap_angle(start.yaw + math.pi))
+        found = directed_route(self.scene.graph, flipped, access, cfg.route.extension_m, self.corridor.inside)
+        if found is None or found[1] + TURN_ROUND_SAVING_M >= ahead:
+            return None
+        back = cruise_path(self.scene, flipped, access, self.corridor, cfg.route)
+        if back is None:
+            return None
+        target_yaw = float(back.path.yaw[back.path.index_at(3.0)])
+        best = None
+        for level, margin in enumerate(cfg.margins):
+            for factor, radius_cost in TURN_ROUND_RADII:
+                for side in (1, -1):
+                    turn = multi_point_turn(start, target_yaw, self.params.min_turn_radius * factor,
+                                            lambda p: self._hits(p, margin.cruise), side, step=cfg.step_m,
+                                            phase=CRUISE_LOT)
+                    if turn is None:
+                        continue
+                    join = self._join(back.path, turn.end_pose())
+                    if join is None:
+                        continue
+                    path = concat([self._phase_by_place(turn), join])
+                    # every stop costs (the wheel swings across at a standstill), and so do a tighter
+                    # margin and radius: a turn in fewer moves is worth some of both
+                    cost = (path.length + cfg.cusp_penalty_m * len(path.cusps) + TURN_ROUND_LEVEL_COST_M * level
+                            + radius_cost)
+                    if best is None or cost < best[0]:
+                        best = (cost, path)
+        if best is None:
+            return None
+        path = best[1]
+        return path, back.s_access + (path.length - back.path.length)
+
+    def _join(self, path: Path, start: Pose2) -> Path | None:
+        """The route `path` joined from `start` a little further on (6-35 m) with a Reeds-Shepp path: the
+        cheapest free join, or None. For a car that starts too close to a corner to take it at its
+        turning radius (the smoothed route would need more curvature near the start than the car has),
+        and for one that has just turned round."""
         kmax = 1.0 / (self.params.min_turn_radius * self.config.start_join_radius_factor)
         s = path.s
         r = self.params.min_turn_radius * min(f for f, _ in self.config.radii)
@@ -244,7 +308,7 @@ class ParkingPlanner:
                     continue
                 best = (cost, p, j)
         if best is None:
-            return path   # drive it as well as the car can; the tracker will cut what it must
+            return None
         _, p, j = best
         return concat([self._phase_by_place(p), path.slice(j, len(path) - 1)])
 
