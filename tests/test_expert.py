@@ -114,3 +114,37 @@ def test_a_stalled_car_gets_a_new_plan(default_scene):
         t += 0.02
     assert stuck.paths == 2 and ex.stall_replans == 1
     assert any("stalled" in e for _, e in ex.events)
+
+
+def _held_on_the_final_straight(scene, short_m):
+    """The expert's car standing still `short_m` short of the goal, along the final straight (its tracker
+    moves nothing: a supervisor's emergency stop for a wall behind the slot), for 4.5 s."""
+    from parkpilot.drivers.planning import FINAL
+    ep = sample_episode(scene, 2)
+    stuck = _StuckTracker()
+    ex = ExpertDriver.for_episode(scene, ep, P, tracker=stuck)
+    s = ep.start
+    ex.act(EgoState(t=2.0, x=s.x, y=s.y, yaw=s.yaw, v=0.0, gear=Gear.D), SensorBundle(t=2.0))
+    path = ex.plan.path
+    assert path.phase[-1] == FINAL
+    i = path.index_at(path.length - short_m)
+    x, y, yaw = (float(v) for v in path.poses[i])
+    ex._idx = i
+    t = 3.0
+    while t < 3.0 + 4.5:
+        ex.act(EgoState(t=t, x=x, y=y, yaw=yaw, v=0.0, gear=Gear.R), SensorBundle(t=t))
+        t += 0.02
+    return ex, stuck
+
+
+def test_held_a_few_centimetres_short_of_the_goal_is_parked(default_scene):
+    ex, stuck = _held_on_the_final_straight(default_scene, 0.1)
+    assert ex.done and ex.stall_replans == 0
+    assert any("parked as far as it goes" in e for _, e in ex.events)
+    cmd = ex.act(EgoState(t=8.0, x=0.0, y=0.0, yaw=0.0, v=0.0, gear=Gear.R), SensorBundle(t=8.0))
+    assert cmd.brake > 0 and cmd.throttle == 0          # done: it holds
+
+
+def test_held_further_short_of_the_goal_plans_again(default_scene):
+    ex, stuck = _held_on_the_final_straight(default_scene, 0.6)
+    assert not ex.done and ex.stall_replans == 1

@@ -37,6 +37,12 @@ from parkpilot.scene import Scene
 from parkpilot.types import Command, EgoState, Gear, SensorBundle, Slot, VehicleParams
 
 
+# Standing still this close to the end of the final straight (m) counts as parked (_maybe_unstall). A
+# constant, not an ExpertConfig field: the expert's settings are part of collect's resolved configuration,
+# and a new field would stop older run folders from resuming.
+STALL_DONE_M = 0.15
+
+
 @dataclass(frozen=True)
 class ExpertConfig:
     park: str = "reverse"                       # reverse | forward | either
@@ -106,7 +112,7 @@ class ExpertDriver:
 
     # --- Driver protocol ----------------------------------------------------------------------------
     def act(self, ego: EgoState | None, bundle: SensorBundle | None = None) -> Command:
-        if ego is None or self.failure is not None:
+        if ego is None or self.failure is not None or self.done:
             return self._hold(ego)
         if self.plan is None:
             if self._t_first is None:
@@ -198,9 +204,18 @@ class ExpertDriver:
         if ego.t - self._t_still < self.config.stall_s or self.stall_replans >= self.config.max_stall_replans:
             return
         self._t_still = ego.t
-        self.stall_replans += 1
         path = self.plan.path
         phase = int(path.phase[min(self._idx, len(path) - 1)])
+        end = path.end_pose()
+        short = math.hypot(ego.x - end.x, ego.y - end.y)
+        if phase == FINAL and short <= STALL_DONE_M:
+            # Held a few centimetres short of the goal on the straight into the slot: a wall or a pillar
+            # right behind it, and the supervisor will not let the car any closer. That is parked; re-plans
+            # from here would only wait in its emergency stop until the episode times out.
+            self.done = True
+            self.events.append((ego.t, f"stalled {short:.2f} m short of the goal: parked as far as it goes"))
+            return
+        self.stall_replans += 1
         try:
             if phase in (CRUISE_ROAD, CRUISE_LOT) and self._idx < self.plan.handover_index:
                 new = self.planner.plan(ego.pose, self.target, 0.0)
