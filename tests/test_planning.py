@@ -207,10 +207,10 @@ def test_speed_profile_limits():
     v = speed_profile(path, P, cfg)
     assert not check_profile(path, v, cfg)
     kmh = 3.6
-    assert np.max(np.abs(v[path.phase == CRUISE_ROAD])) <= 15.0 / kmh + 1e-9
-    assert np.max(np.abs(v[path.phase == CRUISE_LOT])) <= 8.0 / kmh + 1e-9
+    assert np.max(np.abs(v[path.phase == CRUISE_ROAD])) <= 20.0 / kmh + 1e-9
+    assert np.max(np.abs(v[path.phase == CRUISE_LOT])) <= 10.0 / kmh + 1e-9
     assert np.max(np.abs(v[path.direction < 0])) <= 5.0 / kmh + 1e-9
-    assert np.max(np.abs(v[path.phase == CRUISE_ROAD])) > 3.5        # it does get up to road speed
+    assert np.max(np.abs(v[path.phase == CRUISE_ROAD])) > 15.0 / kmh  # it does get up to road speed
     for i in path.cusps:
         assert v[i] == 0.0
     assert v[0] == 0.0 and v[-1] == 0.0

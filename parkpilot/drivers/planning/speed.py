@@ -1,8 +1,10 @@
 """Speed profile along a planned path: signed target speeds (m/s) per point.
 
 Limits, each applied where it binds:
-- by phase: <= 15 km/h on roads, <= 8 km/h in the lot, a slower manoeuvring speed, <= 5 km/h reversing,
-  a creeping speed on the final straight into the slot;
+- by phase: <= 20 km/h on roads, <= 10 km/h in the lot, a slower manoeuvring speed, <= 5 km/h reversing,
+  a creeping speed on the final straight into the slot (issue 11: what a good driver drives in a car
+  park; at 15 / 8 / 5 km/h and 0.6 m/s the expert took 26 s short range and 80 s long range on the
+  default scene, seeds 0-9 and 0-3, against 25 s and 69 s now, at the same accuracy);
 - lateral acceleration on curves (v <= sqrt(a_lat / |kappa|));
 - steering rate: where the curvature jumps (the joints of Reeds-Shepp arcs) the wheel needs time to
   turn, so the car slows until the jump takes at most `steer_transition_m` of travel;
@@ -24,11 +26,11 @@ KMH = 1.0 / 3.6
 
 @dataclass(frozen=True)
 class SpeedConfig:
-    v_road: float = 15.0 * KMH
-    v_lot: float = 8.0 * KMH
-    v_manoeuvre: float = 5.0 * KMH       # forward parts of the parking manoeuvre
+    v_road: float = 20.0 * KMH
+    v_lot: float = 10.0 * KMH
+    v_manoeuvre: float = 6.0 * KMH       # forward parts of the parking manoeuvre
     v_reverse: float = 5.0 * KMH
-    v_final: float = 0.6                 # the straight into the slot
+    v_final: float = 0.8                 # the straight into the slot
     a_lat: float = 1.5                   # m/s^2
     accel: float = 1.0                   # m/s^2
     decel: float = 1.0                   # m/s^2, to a cusp or the end
