@@ -34,7 +34,10 @@ class PlanLabelConfig:
     # Timing, fitted to what the expert really drives (3 clean episodes, seeds 5/6/8, short/long/short:
     # mean L2 to the EKF's own future track over 30 x 0.2 s; accel 1.0 / dwell 1.0 s: 0.28 m, accel
     # 0.5 / dwell 1.5 s: 0.17 m (final point 0.26 m); accel 0.25: 0.29 m; v_floor 0.1-0.3 within 0.01 m).
-    # The tracker gets up to the planned speed slower than the profile's 1 m/s^2 plans.
+    # The tracker gets up to the planned speed slower than the profile's 1 m/s^2 plans. Fitted again at
+    # the faster speeds of issue 11 (planning/speed.py; the same episodes, L2 to the ground-truth future):
+    # accel 0.5 / dwell 1.5 s is still the best, 0.23 m (final 0.37 m), where 0.75 / 1.5 s gave 0.27 m,
+    # 1.0 / 1.5 s 0.40 m, 0.35 / 1.5 s 0.32 m, 0.5 / 1.0 s 0.25 m and 0.5 / 2.0 s 0.24 m.
     v_floor: float = 0.15        # m/s: the profile's zeros (start, cusps) would make time infinite
     accel: float = 0.5           # m/s^2: how fast the car gets up to the planned speed
     cusp_dwell_s: float = 1.5    # standing at a cusp (stop, shift, pre-steer)
