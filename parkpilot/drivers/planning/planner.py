@@ -205,7 +205,8 @@ class ParkingPlanner:
     def _cruise(self, start: Pose2, access, turn_round: bool = True) -> tuple[Path | None, float]:
         """The cruise path and the arc length of the access point on it. A car that starts too close to
         a corner to take it (the smoothed route would need more than full lock, or clips a curb) first
-        backs up straight a little; failing that, a Reeds-Shepp join takes it onto the route."""
+        backs up straight a little; failing that, a Reeds-Shepp join takes it onto the route. A car facing
+        away from a much shorter way on turns round first (_turn_round), unless `turn_round` is False."""
         route = cruise_path(self.scene, start, access, self.corridor, self.config.route)
         turned = self._turn_round(start, access, route) if turn_round else None
         self._turned = turned is not None
@@ -227,8 +228,9 @@ class ParkingPlanner:
             rev = self._phase_by_place(rev)
             path = concat([rev, r2.path])
             return path, r2.s_access + (path.length - r2.path.length)
-        path = self._join(route.path, start) or route.path   # else drive it as well as the car can; the
-        return path, route.s_access + (path.length - route.path.length)  # tracker will cut what it must
+        # no free join: drive the route as well as the car can; the tracker will cut what it must
+        path = self._join(route.path, start) or route.path
+        return path, route.s_access + (path.length - route.path.length)
 
     def _start_ok(self, path: Path) -> bool:
         kmax = 1.0 / (self.params.min_turn_radius * self.config.start_join_radius_factor)
