@@ -141,7 +141,7 @@ def test_a_start_facing_away_from_its_route_turns_round_on_the_spot(default_scen
     assert abs(wrap_angle(float(path.yaw[early[-1]]) - start.yaw)) > math.radians(90.0)
     away = path.xy[path.index_at(20.0)] - (start.x, start.y)           # and off the way it came from
     assert away @ (math.cos(start.yaw), math.sin(start.yaw)) < -5.0
-    ahead, _ = planner._cruise(start, default_scene.graph.slot_access(ep.target), turn_round=False)
+    ahead, _ = planner._cruise(start, default_scene.graph.slot_access(ep.target))
     assert path.length < 0.5 * ahead.length
     assert planner.checker.free(path.poses, 0.0)
     end = path.end_pose()

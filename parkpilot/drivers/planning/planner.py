@@ -60,6 +60,7 @@ PARALLEL_RUNWAYS_M = (1.0, 0.7, 0.5)
 TURN_ROUND_SAVING_M = 30.0
 TURN_ROUND_RADII = ((1.2, 0.0), (1.08, 4.0))       # (factor, extra cost in m)
 TURN_ROUND_LEVEL_COST_M = 4.0                      # per margin level tighter than the first
+JOIN_MAX_M = 35.0                                  # _join meets the route at most this far along it, m
 
 
 @dataclass(frozen=True)
@@ -149,16 +150,17 @@ class ParkingPlanner:
         access = self.scene.graph.slot_access(target)
         if access is None:
             raise PlanningError(f"slot {target.row}{target.index} opens onto no aisle", field="target_slot")
-        cruise, s_access = self._cruise(start, access)
+        turned = self._turn_round(start, access)
+        cruise, s_access = turned or self._cruise(start, access)
         try:
             plan = self._search(start, target, cruise, s_access, v_start)
         except PlanningError:
-            if not self._turned:
+            if turned is None:
                 raise
             # no manoeuvre from the turned route: the way the car faces, however long
-            cruise, s_access = self._cruise(start, access, turn_round=False)
+            cruise, s_access = self._cruise(start, access)
             plan = self._search(start, target, cruise, s_access, v_start)
-        plan.info["turned_round"] = self._turned
+        plan.info["turned_round"] = turned is not None
         plan.info["plan_s"] = time.perf_counter() - t0
         plan.info["route_m"] = cruise.length if cruise is not None else 0.0
         return plan
@@ -202,16 +204,12 @@ class ParkingPlanner:
         return not self._hits(poses, margin).any()
 
     # --- cruise ---------------------------------------------------------------------------------------
-    def _cruise(self, start: Pose2, access, turn_round: bool = True) -> tuple[Path | None, float]:
-        """The cruise path and the arc length of the access point on it. A car that starts too close to
-        a corner to take it (the smoothed route would need more than full lock, or clips a curb) first
-        backs up straight a little; failing that, a Reeds-Shepp join takes it onto the route. A car facing
-        away from a much shorter way on turns round first (_turn_round), unless `turn_round` is False."""
+    def _cruise(self, start: Pose2, access) -> tuple[Path | None, float]:
+        """The cruise path the way the car faces and the arc length of the access point on it. A car that
+        starts too close to a corner to take it (the smoothed route would need more than full lock, or clips
+        a curb) first backs up straight a little; failing that, a Reeds-Shepp join takes it onto the route.
+        (A car facing away from a much shorter way on turns round instead: _turn_round.)"""
         route = cruise_path(self.scene, start, access, self.corridor, self.config.route)
-        turned = self._turn_round(start, access, route) if turn_round else None
-        self._turned = turned is not None
-        if turned is not None:
-            return turned
         if route is None:
             return None, 0.0
         if self._start_ok(route.path):
@@ -243,7 +241,7 @@ class ParkingPlanner:
         inside = self.corridor.in_lot(p.xy)
         return Path(p.xy, p.yaw, p.direction, p.curvature, np.where(inside, CRUISE_LOT, CRUISE_ROAD).astype(np.int8))
 
-    def _turn_round(self, start: Pose2, access, route) -> tuple[Path, float] | None:
+    def _turn_round(self, start: Pose2, access) -> tuple[Path, float] | None:
         """A car facing away from its route (the way on behind it is TURN_ROUND_SAVING_M shorter than the
         way it faces, or the only one): a multi-point turn on the spot (turn_round.py), then a Reeds-Shepp
         join onto the route the other way. Of the turns that fit (every margin level, radius and side),
@@ -251,10 +249,11 @@ class ParkingPlanner:
         way it faces is about as short, no route leads the other way (a one-way lane), or no turn fits (the
         car then takes the way it faces, however long)."""
         cfg = self.config
-        ahead = route.s_access if route is not None else math.inf
+        graph, ext, inside = self.scene.graph, cfg.route.extension_m, self.corridor.inside
         flipped = Pose2(start.x, start.y, wrap_angle(start.yaw + math.pi))
-        found = directed_route(self.scene.graph, flipped, access, cfg.route.extension_m, self.corridor.inside)
-        if found is None or found[1] + TURN_ROUND_SAVING_M >= ahead:
+        ahead = directed_route(graph, start, access, ext, inside)          # graph distances only: cheap
+        behind = directed_route(graph, flipped, access, ext, inside)
+        if behind is None or behind[1] + TURN_ROUND_SAVING_M >= (ahead[1] if ahead is not None else math.inf):
             return None
         back = cruise_path(self.scene, flipped, access, self.corridor, cfg.route)
         if back is None:
@@ -268,6 +267,12 @@ class ParkingPlanner:
                                             lambda p: self._hits(p, margin.cruise), side, step=cfg.step_m,
                                             phase=CRUISE_LOT)
                     if turn is None:
+                        continue
+                    # a cost no join can undercut (it meets the route at most JOIN_MAX_M along): skip the
+                    # costly join search for a turn that cannot win
+                    floor = (turn.length + back.path.length - JOIN_MAX_M - 0.1 + cfg.cusp_penalty_m * len(turn.cusps)
+                             + TURN_ROUND_LEVEL_COST_M * level + radius_cost)
+                    if best is not None and floor >= best[0]:
                         continue
                     join = self._join(back.path, turn.end_pose())
                     if join is None:
@@ -294,7 +299,7 @@ class ParkingPlanner:
         r = self.params.min_turn_radius * min(f for f, _ in self.config.radii)
         m = self.config.margins[-1].cruise
         best = None
-        for s_join in np.arange(6.0, min(35.0, s[-1]), 1.0):
+        for s_join in np.arange(6.0, min(JOIN_MAX_M, s[-1]), 1.0):
             j = path.index_at(s_join)
             if np.any(np.abs(path.curvature[j:j + 40]) > kmax):
                 continue
