@@ -5,6 +5,11 @@ os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+# Before any test module imports numpy: importing parkpilot pins numpy's and OpenBLAS's CPU kernels
+# (parkpilot/cpu_kernels.py), which the process-replay corpus needs to re-run bit for bit. A test module
+# that imports numpy first would otherwise load it unpinned for the whole worker.
+import parkpilot  # noqa: E402,F401
+
 from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
