@@ -3,6 +3,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from parkpilot.geometry import Pose2
 from parkpilot.safety.supervisor import (UltrasonicMount, arc_poses, collision_ahead_m, default_ultrasonic_mounts,
@@ -68,6 +70,41 @@ def test_path_poses_ignore_cross_track_offset_and_point_noise():
     assert np.max(np.abs(poses[:, 2])) < math.radians(3.0)
     poses, _ = path_poses(np.array([[0.01, 0.0], [0.02, 0.1]]), 1.0, 0.05)   # closer than min_segment: dropped
     assert len(poses) == 1 + 3
+
+
+def test_path_poses_average_headings_past_the_sweep():
+    # 0.1 m points straight to x = 1, then a left turn; swept to 0.95 m, the last segment's heading
+    # averages the segments whose middles lie within 0.25 m of its own: three straight, two turned
+    pts = [(x / 10, 0.0) for x in range(1, 11)] + [(1.0, y / 10) for y in range(1, 6)]
+    poses, s = path_poses(np.array(pts), 0.95, 0.05)
+    assert s[-1] == pytest.approx(0.95)
+    assert poses[-1, 2] == pytest.approx(math.radians(90.0 * 2 / 5))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 60), st.floats(0.05, 4.0), st.sampled_from([0.05, 0.1, 0.5]))
+def test_path_poses_do_not_depend_on_the_path_beyond_the_sweep(seed, n, length, step):
+    # path_poses stops reading the path where no heading average can reach: whatever follows a point
+    # more than length + smooth along the path must not change the poses
+    rng = np.random.default_rng(seed)
+    pts = np.cumsum(rng.normal(0.05, 0.4, (n, 2)), axis=0)
+    # the path's arc length as path_poses keeps it (points under 5 cm from the last kept one dropped)
+    last, along, crossed, far = np.zeros(2), 0.0, None, None
+    for i, p in enumerate(pts):
+        d = float(np.hypot(*(p - last)))
+        if d < 0.05:
+            continue
+        along, last = along + d, p
+        crossed = along if crossed is None and along >= length else crossed
+        if crossed is not None and along > crossed + 0.5:    # half the 0.5 m smoothing window, and more
+            far = i + 1
+            break
+    if far is None:
+        return
+    tail = np.cumsum(rng.normal(0.0, 1.0, (20, 2)), axis=0) + pts[far - 1]
+    a = path_poses(pts, length, step)
+    b = path_poses(np.vstack([pts[:far], tail]), length, step)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
 
 
 def test_first_contact():

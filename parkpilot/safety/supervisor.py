@@ -266,38 +266,61 @@ def path_poses(points: np.ndarray, length: float, step: float, *, min_segment: f
     The car's heading follows the path: points closer than `min_segment` to the last one kept are
     dropped, each segment gives a heading (a segment pointing backwards relative to the heading so far is
     driven in reverse: a cusp keeps the car's heading; the first segment, from the car to the plan, takes
-    the car's own heading), and the headings are averaged over `smooth` m of path, weighted by length, so that a few centimetres of noise or cross-track offset on closely spaced
-    points (a plan's points are often ~0.1 m apart) do not swing a 4.7 m car's nose sideways."""
-    kept = [np.zeros(2)]
-    for p in np.asarray(points, dtype=float).reshape(-1, 2):
-        if math.hypot(p[0] - kept[-1][0], p[1] - kept[-1][1]) >= min_segment:
-            kept.append(p)
-    pts = np.asarray(kept)
-    seg = np.diff(pts, axis=0)
-    n = np.hypot(seg[:, 0], seg[:, 1])
-    yaws, yaw = [], 0.0
-    for j, (dx, dy) in enumerate(seg):
-        if j == 0:
-            yaws.append(0.0)                   # from the car to the plan: mostly cross-track offset, and
-            continue                           # the car's heading there is known (0 in its own frame)
-        ang = math.atan2(dy, dx)
-        car = ang if math.cos(ang - yaw) >= 0.0 else ang + math.pi
-        yaw = yaw + wrap_angle(car - yaw)       # unwrapped, continuous along the path
-        yaws.append(yaw)
-    yaws = np.asarray(yaws)
-    s_start = np.concatenate([[0.0], np.cumsum(n)])
-    mid = s_start[:-1] + 0.5 * n
+    the car's own heading), and the headings are averaged over `smooth` m of path, weighted by length, so
+    that a few centimetres of noise or cross-track offset on closely spaced points (a plan's points are
+    often ~0.1 m apart) do not swing a 4.7 m car's nose sideways.
+
+    Runs every tick on a plan of ~60 points of which the sweep (about a metre) needs a handful, so it
+    walks the path in plain floats and stops at the last segment an average can reach."""
+    pts = [(0.0, 0.0)]                          # kept points
+    seg: list[tuple[float, float, float]] = []  # (dx, dy, length)
+    yaws: list[float] = []
+    s_end = 0.0                                 # arc length at the last kept point
+    cut = math.inf                              # no segment starting beyond this enters any average
+    yaw = 0.0
+    for px, py in np.asarray(points, dtype=float).reshape(-1, 2).tolist():
+        if s_end > cut:
+            break
+        lx, ly = pts[-1]
+        d = math.hypot(px - lx, py - ly)
+        if d < min_segment:
+            continue
+        dx, dy = px - lx, py - ly
+        if seg:
+            ang = math.atan2(dy, dx)
+            car = ang if math.cos(ang - yaw) >= 0.0 else ang + math.pi
+            yaw = yaw + wrap_angle(car - yaw)   # unwrapped, continuous along the path
+        # the first segment, from the car to the plan, is mostly cross-track offset, and the car's
+        # heading there is known (0 in its own frame)
+        yaws.append(yaw if seg else 0.0)
+        seg.append((dx, dy, d))
+        pts.append((px, py))
+        s_end += d
+        if s_end >= length and cut == math.inf:
+            # the resampling stops within this segment; averages reach 0.5 * smooth past its middle
+            cut = s_end + 0.5 * smooth
+    starts, s = [], 0.0
+    for _, _, d in seg:
+        starts.append(s)
+        s += d
+    mids = [a + 0.5 * d for a, (_, _, d) in zip(starts, seg)]
     poses, ss = [(0.0, 0.0, 0.0)], [0.0]
-    for j in range(len(n)):
-        w = n * (np.abs(mid - mid[j]) <= 0.5 * smooth)
-        heading = float(np.dot(w, yaws) / w.sum())
-        reach = min(1.0, (length - s_start[j]) / n[j])     # the part of this segment within `length`
-        k = max(int(math.ceil(reach * n[j] / step)), 1)
+    half = 0.5 * smooth
+    for j, (dx, dy, d) in enumerate(seg):
+        num = den = 0.0
+        for m, (_, _, dk), yk in zip(mids, seg, yaws):
+            if abs(m - mids[j]) <= half:
+                num += dk * yk
+                den += dk
+        heading = num / den
+        reach = min(1.0, (length - starts[j]) / d)          # the part of this segment within `length`
+        k = max(int(math.ceil(reach * d / step)), 1)
+        x0, y0 = pts[j]
         for i in range(1, k + 1):
             f = reach * i / k
-            poses.append((pts[j, 0] + f * seg[j, 0], pts[j, 1] + f * seg[j, 1], heading))
-            ss.append(s_start[j] + f * n[j])
-        if s_start[j + 1] >= length:
+            poses.append((x0 + f * dx, y0 + f * dy, heading))
+            ss.append(starts[j] + f * d)
+        if starts[j] + d >= length:
             break
     return np.asarray(poses, dtype=float), np.asarray(ss, dtype=float)
 
