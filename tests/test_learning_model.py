@@ -17,6 +17,7 @@ from parkpilot.learning.model.backbone import Backbone, feature_grid
 from parkpilot.learning.model.config import (AdapterConfig, BackboneConfig, DecoderConfig, LanguageConfig,
                                              ModelConfig, PositionEncodingConfig)
 from parkpilot.learning.model.decoder import CoarseToFineDecoder, TemporalCrossAttention
+from parkpilot.learning.model.layers import silence_new_cross_attention
 from parkpilot.learning.model.memory import Memory
 from parkpilot.learning.model.position_encoding import (CameraPositionEncoding, PosePositionEncoding,
                                                         lid_depths, lift_pixels)
@@ -195,6 +196,26 @@ def test_decoder_stages():
     no_sca = CoarseToFineDecoder(DecoderConfig(layers=2, heads=2, ffn=32), 16, 30, 0.0, use_sca=False)
     assert len(no_sca(torch.randn(2, 16), torch.randn(2, 16))) == 3
 
+
+
+def test_a_silenced_sensor_cross_attention_leaves_a_blind_decoder_as_it_was():
+    # a camera decoder warm-started from a blind one: with its new cross-attention silenced it plans as
+    # the blind decoder did, whatever the image tokens; the branch still gets a gradient
+    blind = CoarseToFineDecoder(DecoderConfig(layers=2, heads=2, ffn=32), 16, 30, 0.0, use_sca=False)
+    cam = CoarseToFineDecoder(DecoderConfig(layers=2, heads=2, ffn=32), 16, 30, 0.0, use_sca=True)
+    own = {f"decoder.{k}" for k in cam.state_dict()}
+    fresh = own - {f"decoder.{k}" for k in blind.state_dict()}
+    cam.load_state_dict(blind.state_dict(), strict=False)
+    holder = torch.nn.Module()
+    holder.decoder = cam
+    assert silence_new_cross_attention(holder, fresh) == ["decoder.layers.0", "decoder.layers.1"]
+    assert silence_new_cross_attention(holder, set()) == []          # nothing new: nothing touched
+    q, pe = torch.randn(2, 16), torch.randn(2, 16)
+    feats = torch.randn(2, 7, 16, requires_grad=True)
+    out = cam(q, pe, feats, torch.randn(2, 7, 16))[-1]
+    assert torch.allclose(out, blind(q, pe)[-1], atol=1e-6)
+    out.sum().backward()
+    assert cam.layers[0].attn.o.weight.grad.abs().max() > 0
 
 # -- memory ----------------------------------------------------------------------------------------------
 

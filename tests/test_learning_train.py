@@ -224,6 +224,12 @@ def test_warm_start_takes_the_tensors_that_fit_from_another_config(one_episode, 
     assert {"backbone", "adapter"} <= set(ws["fresh"]) and ws["tensors_fresh"] == len(b) - len(shared)
     assert all(torch.allclose(a[k], b[k], atol=1e-6) for k in shared)
     assert any(k.startswith("backbone.") for k in b) and not any(k.startswith("backbone.") for k in a)
+    # the decoder's new sensor cross-attention starts at zero (silenced), the wholly new adapter does not
+    layers = sorted({k.split(".attn.")[0] for k in b if k.startswith("decoder.layers.") and ".attn.o." in k})
+    assert layers and ws["silenced"] == layers
+    assert all(float(b[f"{n}.attn.o.weight"].abs().max()) < 1e-9 for n in layers)
+    assert not any(n.startswith("adapter") for n in ws["silenced"])
+    assert any(float(b[k].abs().max()) > 0 for k in b if k.startswith("adapter.") and ".attn.o.weight" in k)
     # a new run only, from a checkpoint
     capsys.readouterr()
     assert cli(["train", "--resume", "--warm-start", str(blind / "last"), "--data", str(one_episode),

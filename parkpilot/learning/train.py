@@ -32,6 +32,7 @@ from parkpilot.learning.data.dataset import ClipBatchSampler, ParkingDataset, co
 from parkpilot.learning.evaluate import evaluate_open_loop
 from parkpilot.learning.losses import total_loss
 from parkpilot.learning.model.language import train_tokenizer
+from parkpilot.learning.model.layers import silence_new_cross_attention
 from parkpilot.learning.model.parking_transformer import ParkingTransformer
 from parkpilot.learning.run_config import RunConfig
 from parkpilot.progress import progress_bar
@@ -230,10 +231,12 @@ def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = Fa
     if warm_dir is not None:
         loaded, fresh = ckpt.load_matching_weights(warm_dir, model, map_location=str(device))
         fresh_parts = sorted({k.split(".")[0] for k in fresh})
+        silenced = silence_new_cross_attention(model, set(fresh))
         state["warm_start"] = {"path": str(warm_dir), "git_commit": ckpt.read_provenance(warm_dir).get("git_commit"),
-                               "tensors_loaded": len(loaded), "tensors_fresh": len(fresh), "fresh": fresh_parts}
+                               "tensors_loaded": len(loaded), "tensors_fresh": len(fresh), "fresh": fresh_parts,
+                               "silenced": silenced}
         log(f"warm start from {warm_dir}: {len(loaded)} tensors loaded, {len(fresh)} fresh "
-            f"({', '.join(fresh_parts) or 'none'})")
+            f"({', '.join(fresh_parts) or 'none'}); {len(silenced)} new cross-attention branch(es) start at zero")
     if resume:
         ckpt.load_weights(last_dir, model, map_location=str(device))
         saved, tensors = ckpt.load_train_state(last_dir)

@@ -86,3 +86,26 @@ class CrossAttentionBlock(nn.Module):
             m = self.ln_kv(mem)
             x = x + self.drop(self.attn(self.ln_q(x) + pe_q, m + pe_k, m, valid))
         return x + self.ffn(self.ln_f(x))
+
+
+def silence_new_cross_attention(model: nn.Module, fresh: set[str]) -> list[str]:
+    """After a warm start: zero the output projection of every cross-attention that is new (its tensors
+    in `fresh`) inside a block that was loaded (its feed-forward not in `fresh`), e.g. the sensor
+    cross-attention a camera model adds to a no-cameras model's decoder. Such a branch adds straight
+    onto a trained residual stream; started at zero it leaves the parent's plans as they were and grows
+    from there (a zero-initialised residual, as ControlNet does), instead of shifting every plan by a
+    random amount on the first step. Its input projections still learn: the output's gradient is not
+    zero. -> the names of the blocks silenced."""
+    silenced = []
+    for name, block in model.named_modules():
+        if not (isinstance(block, CrossAttentionBlock) and block.cross):
+            continue
+        prefix = f"{name}." if name else ""
+        new = f"{prefix}attn.o.weight" in fresh and f"{prefix}attn.o.bias" in fresh
+        trained = not any(f"{prefix}ffn.{k}" in fresh for k, _ in block.ffn.named_parameters())
+        if new and trained:
+            with torch.no_grad():
+                block.attn.o.weight.zero_()
+                block.attn.o.bias.zero_()
+            silenced.append(name)
+    return silenced
