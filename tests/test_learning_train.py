@@ -230,6 +230,19 @@ def test_warm_start_takes_the_tensors_that_fit_from_another_config(one_episode, 
     assert all(float(b[f"{n}.attn.o.weight"].abs().max()) < 1e-9 for n in layers)
     assert not any(n.startswith("adapter") for n in ws["silenced"])
     assert any(float(b[k].abs().max()) > 0 for k in b if k.startswith("adapter.") and ".attn.o.weight" in k)
+    # warm_start_lr_scale: the loaded tensors learn at lr x scale (0: held), the fresh ones at lr; a resumed
+    # run builds the same optimiser groups
+    held_cfg = _config(tmp_path, name="held.toml", max_steps=2, lr=1e-3, warm_start_lr_scale=0.0)
+    held = tmp_path / "held"
+    assert cli(["train", "--config", str(held_cfg), "--warm-start", str(blind / "last"), "--data",
+                str(one_episode), "--out", str(held), "--max-minutes", "1e-6", "--quiet"]) == 0
+    assert ckpt.read_provenance(held / "last")["steps"] == 1
+    assert cli(["train", "--resume", "--data", str(one_episode), "--out", str(held), "--quiet"]) == 0
+    c = load_file(str(held / "last" / ckpt.MODEL_FILE))
+    assert ckpt.read_provenance(held / "last")["steps"] == 2
+    assert all(torch.equal(a[k], c[k]) for k in shared if a[k].is_floating_point())
+    moved = [k for k in b if k not in a and not torch.allclose(b[k], c[k])]
+    assert any(k.startswith("backbone.") for k in moved) and any(k.startswith("decoder.") for k in moved)
     # a new run only, from a checkpoint
     capsys.readouterr()
     assert cli(["train", "--resume", "--warm-start", str(blind / "last"), "--data", str(one_episode),

@@ -39,6 +39,7 @@ class TrainConfig:
     val_episodes: int = 8                # episodes of the validation split used periodically (0: all)
     describe_every: int = 25             # generate the description for every n-th validation sample
     planned_minutes: float = 0.0         # >0: the cosine schedule also runs on wall time (a timed run)
+    warm_start_lr_scale: float = 1.0     # with --warm-start: the loaded tensors learn at lr x this
     tokenizer_vocab: int = 384
     seed: int = 0
 
@@ -52,7 +53,7 @@ class TrainConfig:
         if not 0.0 < self.lr < 1.0:
             raise ConfigError(f"expected 0 < lr < 1, got {self.lr}", field="train.lr")
         for name in ("weight_decay", "grad_clip", "lambda_reg", "checkpoint_minutes", "val_minutes",
-                     "planned_minutes", "min_lr_ratio"):
+                     "planned_minutes", "min_lr_ratio", "warm_start_lr_scale"):
             if not getattr(self, name) >= 0.0:
                 raise ConfigError(f"must be >= 0, got {getattr(self, name)}", field=f"train.{name}")
         if self.describe_every < 1:

@@ -75,14 +75,23 @@ def _dist_info() -> tuple[int, int, torch.device]:
     return rank, world, torch.device("cpu")
 
 
-def _param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
-    """No weight decay on biases, norms and embeddings (AdamW practice)."""
-    decay, no_decay = [], []
+def _param_groups(model: torch.nn.Module, weight_decay: float, slow: set[str] = frozenset(),
+                  slow_scale: float = 1.0) -> list[dict]:
+    """No weight decay on biases, norms and embeddings (AdamW practice). The parameters named in `slow`
+    (a warm start's loaded tensors, when train.warm_start_lr_scale is not 1) get groups of their own that
+    learn at lr x `slow_scale`; without them the two groups of a plain run."""
+    groups = {}
     for name, p in model.named_parameters():
         if not p.requires_grad:
             continue
-        (no_decay if p.ndim < 2 or "norm" in name.lower() or "embed" in name.lower() else decay).append(p)
-    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+        plain = p.ndim < 2 or "norm" in name.lower() or "embed" in name.lower()
+        scale = slow_scale if name in slow else 1.0
+        g = groups.setdefault((scale != 1.0, plain), {"params": [], "weight_decay": 0.0 if plain else weight_decay,
+                                                      "lr_scale": scale})
+        g["params"].append(p)
+    order = [(False, False), (False, True), (True, False), (True, True)]
+    return [groups.get(k, {"params": [], "weight_decay": 0.0 if k[1] else weight_decay, "lr_scale": 1.0})
+            for k in order[:2]] + [groups[k] for k in order[2:] if k in groups]
 
 
 def lr_factor(step: int, elapsed_min: float, *, warmup: int, total_steps: int, planned_minutes: float,
@@ -206,7 +215,6 @@ def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = Fa
         objective = torch.nn.parallel.DistributedDataParallel(
             objective, device_ids=[device.index] if device.type == "cuda" else None,
             find_unused_parameters=True)
-    optimizer = torch.optim.AdamW(_param_groups(model, tc.weight_decay), lr=tc.lr)
 
     sampler = ClipBatchSampler(train_set, streams=tc.batch_streams, clip_len=tc.clip_len,
                                frame_stride=tc.frame_stride, shuffle=True, seed=tc.seed, drop_last=True,
@@ -237,10 +245,19 @@ def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = Fa
                                "silenced": silenced}
         log(f"warm start from {warm_dir}: {len(loaded)} tensors loaded, {len(fresh)} fresh "
             f"({', '.join(fresh_parts) or 'none'}); {len(silenced)} new cross-attention branch(es) start at zero")
+        if tc.warm_start_lr_scale != 1.0:
+            # the loaded parts were trained; at the fresh parts' learning rate the first steps, through
+            # still-random image features, undo them (a camera model from a no-cameras one: train L2 from
+            # 0.2 m to 0.5-0.7 m at lr 3e-4); kept in the state so that --resume builds the same groups
+            state["slow_params"] = loaded
+    saved = None
     if resume:
         ckpt.load_weights(last_dir, model, map_location=str(device))
         saved, tensors = ckpt.load_train_state(last_dir)
         state.update(saved.get("progress", {}))
+    optimizer = torch.optim.AdamW(_param_groups(model, tc.weight_decay, set(state.get("slow_params", ())),
+                                                tc.warm_start_lr_scale), lr=tc.lr)
+    if saved is not None:
         _load_optimizer(optimizer, saved.get("optimizer", {}), tensors, device)
         if saved.get("world_size", 1) == world:
             memory = _memory_from(memory, {k[len(f"rank{rank}."):]: v for k, v in tensors.items()
@@ -302,7 +319,7 @@ def train(run: RunConfig, data: list[str], out: str | Path, *, resume: bool = Fa
             for batch in loader:
                 batch = to_device(batch, device)
                 for g in optimizer.param_groups:
-                    g["lr"] = tc.lr * lr_factor(state["step"], elapsed_min(), warmup=tc.warmup_steps,
+                    g["lr"] = tc.lr * g["lr_scale"] * lr_factor(state["step"], elapsed_min(), warmup=tc.warmup_steps,
                                                 total_steps=total_steps, planned_minutes=tc.planned_minutes,
                                                 min_ratio=tc.min_lr_ratio)
                 memory = _detach(memory)
