@@ -79,19 +79,19 @@ def _param_groups(model: torch.nn.Module, weight_decay: float, slow: set[str] = 
                   slow_scale: float = 1.0) -> list[dict]:
     """No weight decay on biases, norms and embeddings (AdamW practice). The parameters named in `slow`
     (a warm start's loaded tensors, when train.warm_start_lr_scale is not 1) get groups of their own that
-    learn at lr x `slow_scale`; without them the two groups of a plain run."""
-    groups = {}
+    learn at lr x `slow_scale` ("lr_scale"); the plain run's two groups come first, always, as the
+    optimiser states saved by earlier runs have them."""
+    groups: dict[tuple[float, bool], dict] = {}
     for name, p in model.named_parameters():
         if not p.requires_grad:
             continue
         plain = p.ndim < 2 or "norm" in name.lower() or "embed" in name.lower()
-        scale = slow_scale if name in slow else 1.0
-        g = groups.setdefault((scale != 1.0, plain), {"params": [], "weight_decay": 0.0 if plain else weight_decay,
-                                                      "lr_scale": scale})
-        g["params"].append(p)
-    order = [(False, False), (False, True), (True, False), (True, True)]
-    return [groups.get(k, {"params": [], "weight_decay": 0.0 if k[1] else weight_decay, "lr_scale": 1.0})
-            for k in order[:2]] + [groups[k] for k in order[2:] if k in groups]
+        key = (slow_scale if name in slow else 1.0, plain)
+        groups.setdefault(key, {"params": [], "weight_decay": 0.0 if plain else weight_decay,
+                                "lr_scale": key[0]})["params"].append(p)
+    keys = [(1.0, False), (1.0, True)] + sorted(k for k in groups if k[0] != 1.0)
+    return [groups.get(k) or {"params": [], "weight_decay": 0.0 if k[1] else weight_decay, "lr_scale": k[0]}
+            for k in keys]
 
 
 def lr_factor(step: int, elapsed_min: float, *, warmup: int, total_steps: int, planned_minutes: float,
