@@ -274,6 +274,7 @@ def path_poses(points: np.ndarray, length: float, step: float, *, min_segment: f
     walks the path in plain floats and stops at the last segment an average can reach."""
     pts = [(0.0, 0.0)]                          # kept points
     seg: list[tuple[float, float, float]] = []  # (dx, dy, length)
+    starts: list[float] = []                    # arc length where each segment starts
     yaws: list[float] = []
     s_end = 0.0                                 # arc length at the last kept point
     cut = math.inf                              # no segment starting beyond this enters any average
@@ -294,15 +295,12 @@ def path_poses(points: np.ndarray, length: float, step: float, *, min_segment: f
         # heading there is known (0 in its own frame)
         yaws.append(yaw if seg else 0.0)
         seg.append((dx, dy, d))
+        starts.append(s_end)
         pts.append((px, py))
         s_end += d
         if s_end >= length and cut == math.inf:
             # the resampling stops within this segment; averages reach 0.5 * smooth past its middle
             cut = s_end + 0.5 * smooth
-    starts, s = [], 0.0
-    for _, _, d in seg:
-        starts.append(s)
-        s += d
     mids = [a + 0.5 * d for a, (_, _, d) in zip(starts, seg)]
     poses, ss = [(0.0, 0.0, 0.0)], [0.0]
     half = 0.5 * smooth
