@@ -1,9 +1,10 @@
 """`replay --video`: a recording as an H.264 MP4 that plays in a browser — the top-down follow view with the
 camera thumbnails, headless (OpenCV draws, PyAV encodes: parkpilot/viz/mp4.py). Simulator recordings draw the
 recorded scene and episode (parked cars, target slot) and the ground-truth car; real-car recordings draw the
-estimated path on a plain grid (no map needed). On the frames: time, speed, gear, the supervisor's mode (a
-banner for a few seconds after each change, with its reasons), a collision (marker at the contact point and
-a banner from its time on) and, over the last seconds, the recorded outcome."""
+estimated path on a plain grid (no map needed). Both draw the driver's plan as recorded on
+/planning/trajectory (bright while the autonomy is engaged). On the frames: time, speed, gear, the
+supervisor's mode (a banner for a few seconds after each change, with its reasons), a collision (marker at
+the contact point and a banner from its time on) and, over the last seconds, the recorded outcome."""
 from __future__ import annotations
 
 import math
@@ -18,6 +19,7 @@ from parkpilot.errors import ConfigError, RecordingError
 from parkpilot.geometry import Pose2
 from parkpilot.recording import codec
 from parkpilot.recording.inspection import outcome_line, slot_label
+from parkpilot.recording.plans import recorded_plans
 from parkpilot.recording.reader import EpisodeReader
 from parkpilot.types import Gear, VehicleParams
 from parkpilot.viz.mp4 import Mp4Writer, read_back
@@ -110,6 +112,11 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
     banner: tuple[float, str, tuple] | None = None        # (until t, text, colour)
     latest: dict[str, np.ndarray] = {}
     trail: list[tuple[float, float]] = []
+    try:
+        plans = {p.tick: p.points for p in recorded_plans(reader)}    # the driver's plan, world frame
+    except RecordingError:
+        plans = {}                        # display only: the rest of the file is checked as it is drawn
+    plan = None
     next_t = None
     frames = 0
     last_pose = None
@@ -125,6 +132,7 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
                               _RED if e["kind"] in ("emergency_stop", "fault") else _AMBER)
             if tick.mode is not None:
                 mode = tick.mode
+            plan = plans.get(tick.index, plan)
             if tick.bundle is not None:
                 for name, f in tick.bundle.cameras.items():
                     latest[name] = f.image
@@ -146,7 +154,7 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
             gear = truth.gear if truth is not None else (tick.ego.gear if tick.ego is not None else Gear.P)
             st = ViewState(ego=pose, wheel_angle=truth.wheel_angle if truth is not None else 0.0,
                            brake=final.brake if final is not None else 0.0, reverse=gear is Gear.R,
-                           trail=np.asarray(trail), target=target)
+                           trail=np.asarray(trail), target=target, plan=plan, plan_engaged=mode == "engaged")
             img = view.render(st)
             if collision is not None and tick.t + 1e-9 >= collision["t"]:
                 _mark(view, img, pose, collision)

@@ -1,6 +1,11 @@
-"""`parkpilot demo --out DIR` (what `make demo` runs): a few expert episodes on the default scene,
-headless, short and long range, in two worker processes; prints the collection summary and draws the
-driven paths (ground truth) over the lot into DIR/demo_paths.png.
+"""`parkpilot demo --out DIR` (what `make demo` runs): the shipped ParkingTransformer
+(`models/parkpilot-cpu`, or `--model CKPT`) parks the car on the default scene, headless, short and long
+range, through the same loop, MPC and safety supervisor as `eval`, with one scripted-expert episode beside
+it as the reference; all episodes share one pool of worker processes. Prints the closed-loop metric table,
+and writes DIR/demo_paths.png (the driven paths over the lot, with the model's predicted trajectories
+every 2 s), DIR/demo_episode.mp4 (one model episode: the top-down view with its plan, the four camera views
+and the HUD) and the recordings. Without a shipped model (or with `--expert-only`) the expert drives them
+all, as before a model shipped.
 
 If a part it needs is missing (estimator, controller, renderer, recorder) it says which and stops with
 exit code 1 instead of a traceback.
@@ -24,16 +29,31 @@ _NEEDED = (("parkpilot.estimation", "Ekf", "the EKF"), ("parkpilot.control", "Pa
 _COLOURS = [(255, 80, 255), (0, 220, 255), (80, 255, 80), (255, 160, 0), (0, 80, 255), (255, 255, 255)]
 
 
+# The model's episodes are judged on a 60 s time-out (long range: 150 s): a model that loses its way must
+# not hold the demo for the 5 minutes of eval's long-range default.
+DEMO_TIMEOUT_S = 60.0
+DEMO_PLANNER_LATENCY_S = 0.05        # as the shipped figures were measured: deterministic, not the clock's
+PLANS_EVERY_S = 2.0                  # predicted trajectories drawn on the path plot
+VIDEO_FPS = 10.0
+
+
 def register(sub) -> None:
-    p = sub.add_parser("demo", help="collect a few expert episodes and plot their paths")
+    p = sub.add_parser("demo", help="the shipped model parks the car (one expert episode beside it); paths, video")
     p.add_argument("--out", default="demo_out", help="output folder (recordings, summary, demo_paths.png)")
     p.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene file (default: the default lot)")
+    p.add_argument("--model", default=None, metavar="CKPT",
+                   help="checkpoint that drives (default: the shipped models/parkpilot-cpu when present)")
+    p.add_argument("--expert-only", action="store_true", help="the scripted expert drives every episode")
     p.add_argument("--short", type=_int_in(0, 1000), default=3, help="short-range episodes")
     p.add_argument("--long", type=_int_in(0, 1000), default=1, help="long-range episodes")
     p.add_argument("--seed", type=_int_in(0, 2**63 - 1), default=0,
                    help="first seed (default 0): short episodes use seed, seed+1, ..., long ones seed+1000, ...")
     p.add_argument("--workers", type=_int_in(1, 256), default=2, help="parallel episode workers (default 2)")
-    p.add_argument("--no-cameras", action="store_true", help="record no camera images (smaller, faster)")
+    p.add_argument("--no-cameras", action="store_true", help="record no camera images (expert only)")
+    p.add_argument("--timeout", type=float, default=DEMO_TIMEOUT_S, metavar="S",
+                   help=f"the model's episodes: judge time-out of short range, s (long: x2.5; default "
+                        f"{DEMO_TIMEOUT_S:g})")
+    p.add_argument("--no-video", action="store_true", help="write no demo_episode.mp4")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object (last line)")
     p.set_defaults(func=run)
 
@@ -50,58 +70,137 @@ def missing_parts() -> list[str]:
     return out
 
 
+def _model(args) -> str | None:
+    """The checkpoint that drives, checked before anything runs; None: the expert drives."""
+    if args.expert_only:
+        if args.model:
+            raise ConfigError("--model and --expert-only exclude each other", field="--expert-only")
+        return None
+    from parkpilot.paths import shipped_model
+    model = args.model or shipped_model()
+    if model is None:
+        return None
+    from parkpilot.commands.eval import check_ablation
+    switches = check_ablation(model, None)          # a missing or damaged checkpoint: one line, now
+    if args.no_cameras and switches["use_cameras"]:
+        raise ConfigError("this model needs the cameras; drop --no-cameras (or add --expert-only)",
+                          field="--no-cameras")
+    return str(model)
+
+
+def _configs(args, run_dir: Path, model: str | None) -> list:
+    from parkpilot.collection import CollectConfig
+    from parkpilot.evaluation.outcome import JudgeConfig
+    base = dict(scene=args.scene, workers=args.workers, out=str(run_dir), keep_all=True,
+                cameras=not args.no_cameras, keep_paths=True)
+    drive: dict = {}
+    if model is not None:
+        from parkpilot.drivers.policy import PolicyConfig
+        drive = dict(driver="policy", policy=PolicyConfig(checkpoint=model,
+                                                          planner_latency_s=DEMO_PLANNER_LATENCY_S),
+                     judge=JudgeConfig(timeout_s=args.timeout))
+    out = []
+    # Short episodes use seeds seed.., long ones seed+1000.. (so the two sets never collide).
+    if args.short:
+        out.append(CollectConfig(episodes=args.short, range="short", seed=args.seed, **base, **drive))
+    if args.long:
+        out.append(CollectConfig(episodes=args.long, range="long", seed=args.seed + 1000, **base, **drive))
+    if model is not None:
+        # the reference: the expert on the first short seed (or long, when no short ones were asked for)
+        rng, seed = ("short", args.seed) if args.short else ("long", args.seed + 1000)
+        out.append(CollectConfig(episodes=1, range=rng, seed=seed, **base))
+    return out
+
+
 def run(args) -> int:
     missing = missing_parts()
     if missing:
         print("parkpilot demo: cannot run the expert yet, missing: " + "; ".join(missing), file=sys.stderr)
         return 1
+    from parkpilot.collection import run_jobs, summarize, write_resolved_config
     from parkpilot.commands.collect import plural, print_summary
-    from parkpilot.collection import CollectConfig, collect, summarize, write_resolved_config
+    from parkpilot.paths import output_dir
     from parkpilot.scene import load_scene
 
-    from parkpilot.paths import output_dir
     scene = load_scene(args.scene)
     out = Path(args.out)
     output_dir(out, field="--out")
     if args.short <= 0 and args.long <= 0:
         raise ConfigError("nothing to run: --short and --long are both 0", field="short")
+    if not (args.timeout > 0 and args.timeout < 1e6):
+        raise ConfigError(f"must be a positive number of seconds, got {args.timeout}", field="--timeout")
+    model = _model(args)
     run_dir = _fresh_dir(out / "recordings")
     output_dir(run_dir, field="--out")
-    results = []
-    wall = 0.0
-    configs = []
-    # Short episodes use seeds seed.., long ones seed+1000.. (so the two sets never collide).
-    if args.short:
-        configs.append(CollectConfig(scene=args.scene, episodes=args.short, range="short", seed=args.seed,
-                                     workers=args.workers, out=str(run_dir), keep_all=True,
-                                     cameras=not args.no_cameras, keep_paths=True))
-    if args.long:
-        configs.append(CollectConfig(scene=args.scene, episodes=args.long, range="long", seed=args.seed + 1000,
-                                     workers=args.workers, out=str(run_dir), keep_all=True,
-                                     cameras=not args.no_cameras, keep_paths=True))
-    if len(configs) == 2 and args.workers > 1:
-        # One pool for both sets: run them together so the long one overlaps the short ones.
-        results, wall = _collect_both(configs)
+    configs = _configs(args, run_dir, model)
+    if model is None:
+        print("parkpilot demo: the scripted expert drives" + (" (no shipped model in models/parkpilot-cpu)"
+                                                              if not args.expert_only else ""))
     else:
-        for c in configs:
-            r, w = collect(c)
-            results += r
-            wall += w
+        print(f"parkpilot demo: {model} drives (through the MPC and the safety supervisor); "
+              f"one expert episode as the reference")
+    # One pool for every set; the long episodes go first so that they overlap the short ones.
+    jobs = [(c, i) for c in sorted(configs, key=lambda c: c.range != "long") for i in range(c.episodes)]
+    results, wall = run_jobs(jobs, args.workers)
+    results = sorted(results, key=lambda r: (r.driver != "policy", r.range, r.index))
     summary = summarize(results, wall, args.workers)
     summary["out"] = str(run_dir)
-    # Everything of this run stays together in run_dir; DIR/demo_paths.png is a copy of the latest plot.
     for c in configs:
-        write_resolved_config(c, run_dir / f"collect_config_{c.range}.toml")
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print_summary(summary)
+        write_resolved_config(c, run_dir / f"collect_config_{c.driver}_{c.range}.toml")
+    if model is None:
+        print_summary(summary)
+    else:
+        summary["model"] = model
+        summary["closed_loop"] = _metric_table(results)
     png = run_dir / "demo_paths.png"
     draw_paths(scene, results, png)
     shutil.copyfile(png, out / "demo_paths.png")
-    print(f"wrote {out / 'demo_paths.png'} and {plural(sum(r.kept for r in results), 'recording')}, summary and "
+    wrote = [str(out / "demo_paths.png")]
+    if model is not None and not args.no_video:
+        episode = _video_episode(results)
+        if episode is not None:
+            from parkpilot.app.video import write_video
+            mp4 = run_dir / "demo_episode.mp4"
+            write_video(episode.file, mp4, fps=VIDEO_FPS)
+            shutil.copyfile(mp4, out / "demo_episode.mp4")
+            summary["video"] = {"file": str(out / "demo_episode.mp4"), "episode": episode.file}
+            wrote.append(f"{out / 'demo_episode.mp4'} (seed {episode.seed}, {episode.range} range, "
+                         f"{episode.outcome})")
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"wrote {' and '.join(wrote)}; {plural(sum(r.kept for r in results), 'recording')}, summary and "
           f"configs in {run_dir}")
     if args.json:
         print(json.dumps(summary))
     return 0
+
+
+def _metric_table(results) -> list[dict]:
+    """The closed-loop figures (paper: TSR, CR, APE, AOE, AOT) per driver and range, printed as a table."""
+    from parkpilot.evaluation.closed_loop import closed_loop_summary
+    rows = []
+    groups: dict[tuple[str, str], list] = {}
+    for r in results:
+        groups.setdefault((r.driver, r.range), []).append(r)
+    print(f"{'driver':8} {'range':6} {'episodes':>8} {'TSR':>6} {'CR':>6} {'APE':>8} {'AOE':>7} {'AOT':>7}  outcomes")
+    for (driver, rng), rs in groups.items():
+        lat = [x for r in rs for x in (r.latencies_ms or [])]
+        s = closed_loop_summary(rs, latencies_ms=lat or None)
+        rows.append({"driver": driver, "range": rng, **s})
+
+        def f(v, fmt, unit=""):
+            return "-" if v is None else format(v, fmt) + unit
+        print(f"{driver:8} {rng:6} {s['episodes']:>8} {f(s['tsr'] * 100, '.0f', '%'):>6} "
+              f"{f(s['cr'] * 100, '.0f', '%'):>6} {f(s['ape_m'], '.3f', ' m'):>8} {f(s['aoe_deg'], '.2f', '°'):>7} "
+              f"{f(s['aot_s'], '.1f', ' s'):>7}  "
+              + ", ".join(f"{k} {v}" for k, v in s["outcomes"].items()))
+    return rows
+
+
+def _video_episode(results):
+    """The model's episode to film: its first parked short-range one, else its first recorded one."""
+    mine = [r for r in results if r.driver == "policy" and r.file]
+    parked = [r for r in mine if r.success]
+    return (sorted(parked, key=lambda r: r.range != "short") or mine or [None])[0]
 
 
 def _fresh_dir(base: Path) -> Path:
@@ -114,18 +213,15 @@ def _fresh_dir(base: Path) -> Path:
     return p
 
 
-def _collect_both(configs):
-    """One pool for both sets, so the long episode overlaps the short ones (submitted first)."""
-    from parkpilot.collection import run_jobs
-    jobs = [(c, i) for c in sorted(configs, key=lambda c: c.range != "long") for i in range(c.episodes)]
-    results, wall = run_jobs(jobs, configs[0].workers)
-    return sorted(results, key=lambda r: (r.range, r.index)), wall
-
-
 def draw_paths(scene, results, png: Path) -> None:
-    """The lot with each episode's driven rear-axle path (ground truth) and its target slot."""
+    """The lot with each episode's driven rear-axle path (ground truth) and its target slot; for a
+    recorded model episode also its predicted trajectories every PLANS_EVERY_S (dots, from the car's
+    estimated pose when each was made)."""
     import numpy as np
 
+    from parkpilot.errors import RecordingError
+    from parkpilot.recording.plans import recorded_plans
+    from parkpilot.recording.reader import EpisodeReader
     from parkpilot.viz.topdown import Overlay, TopDownConfig, TopDownRenderer, save_png
     xs, ys = scene.boundary[:, 0], scene.boundary[:, 1]
     region = (float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max()))
@@ -136,6 +232,13 @@ def draw_paths(scene, results, png: Path) -> None:
             continue
         colour = _COLOURS[k % len(_COLOURS)]
         overlays.append(Overlay(np.asarray(res.path), colour, 2))
+        if res.driver == "policy" and res.file:
+            try:
+                plans = recorded_plans(EpisodeReader(res.file), PLANS_EVERY_S)
+            except RecordingError:
+                plans = []                    # a picture only: a damaged recording draws its path alone
+            dim = tuple(int(0.6 * c) for c in colour)
+            overlays += [Overlay(p.points, dim, 2, dots=True) for p in plans]
         slot = next((s for s in scene.slots if f"{s.row}{s.index}" == res.target), None)
         if slot is not None:
             overlays.append(Overlay(slot.corners(), colour, 2, closed=True))

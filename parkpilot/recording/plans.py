@@ -1,0 +1,57 @@
+"""The plans a recording shows on `/planning/trajectory` (the driver's planned or predicted path, written
+for Foxglove at most every 0.2 s, in the `car` frame of that tick: the EKF estimate), back in the world
+frame, for pictures: the demo's and eval's path plots and `replay --video`. Display only: parkpilot's
+own readers do not read this channel, and a damaged plan message is skipped, not an error."""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from parkpilot.recording import codec
+from parkpilot.recording.foxglove import PLAN
+from parkpilot.recording.reader import EpisodeReader
+
+
+@dataclass(frozen=True)
+class RecordedPlan:
+    tick: int
+    t: float
+    points: np.ndarray               # (N, 2) world frame
+
+
+def _car_frame_points(payload: bytes) -> np.ndarray | None:
+    try:
+        poses = json.loads(payload)["poses"]
+        pts = np.array([[float(p["position"]["x"]), float(p["position"]["y"])] for p in poses], dtype=float)
+    except (ValueError, KeyError, TypeError):
+        return None
+    return pts if len(pts) and np.isfinite(pts).all() else None
+
+
+def recorded_plans(reader: EpisodeReader, every_s: float = 0.0) -> list[RecordedPlan]:
+    """Each recorded plan (with `every_s` > 0: the first one, then one at least every_s later), placed
+    with the EKF pose of its tick; ticks without a pose estimate have none."""
+    local: dict[int, np.ndarray] = {}
+    for _schema, _channel, message in reader.raw_messages(PLAN):
+        pts = _car_frame_points(message.data)
+        if pts is not None:
+            local[message.sequence] = pts
+    if not local:
+        return []
+    out: list[RecordedPlan] = []
+    next_t = -math.inf
+    for msg in reader.messages(codec.EGO):
+        pts = local.get(msg.tick)
+        ego = msg.value
+        if pts is None or ego is None or not (math.isfinite(ego.x) and math.isfinite(ego.y)
+                                               and math.isfinite(ego.yaw)) or msg.t < next_t:
+            continue
+        c, s = math.cos(ego.yaw), math.sin(ego.yaw)
+        world = np.column_stack((ego.x + c * pts[:, 0] - s * pts[:, 1], ego.y + s * pts[:, 0] + c * pts[:, 1]))
+        out.append(RecordedPlan(msg.tick, float(msg.t), world))
+        if every_s > 0:
+            next_t = msg.t + every_s
+    return out
