@@ -177,6 +177,9 @@ def run(args) -> int:
 def _metric_table(results) -> list[dict]:
     """The closed-loop figures (paper: TSR, CR, APE, AOE, AOT) per driver and range, printed as a table."""
     from parkpilot.evaluation.closed_loop import closed_loop_summary
+
+    def f(v, fmt, unit=""):
+        return "-" if v is None else format(v, fmt) + unit
     rows = []
     groups: dict[tuple[str, str], list] = {}
     for r in results:
@@ -186,9 +189,6 @@ def _metric_table(results) -> list[dict]:
         lat = [x for r in rs for x in (r.latencies_ms or [])]
         s = closed_loop_summary(rs, latencies_ms=lat or None)
         rows.append({"driver": driver, "range": rng, **s})
-
-        def f(v, fmt, unit=""):
-            return "-" if v is None else format(v, fmt) + unit
         print(f"{driver:8} {rng:6} {s['episodes']:>8} {f(s['tsr'] * 100, '.0f', '%'):>6} "
               f"{f(s['cr'] * 100, '.0f', '%'):>6} {f(s['ape_m'], '.3f', ' m'):>8} {f(s['aoe_deg'], '.2f', '°'):>7} "
               f"{f(s['aot_s'], '.1f', ' s'):>7}  "
