@@ -49,9 +49,7 @@ def recorded_plans(reader: EpisodeReader, every_s: float = 0.0) -> list[Recorded
         if pts is None or ego is None or not (math.isfinite(ego.x) and math.isfinite(ego.y)
                                                and math.isfinite(ego.yaw)) or msg.t < next_t:
             continue
-        c, s = math.cos(ego.yaw), math.sin(ego.yaw)
-        world = np.column_stack((ego.x + c * pts[:, 0] - s * pts[:, 1], ego.y + s * pts[:, 0] + c * pts[:, 1]))
-        out.append(RecordedPlan(msg.tick, float(msg.t), world))
+        out.append(RecordedPlan(msg.tick, float(msg.t), ego.pose.transform_points(pts)))
         if every_s > 0:
             next_t = msg.t + every_s
     return out
