@@ -19,7 +19,7 @@ from parkpilot.errors import ConfigError, RecordingError
 from parkpilot.geometry import Pose2
 from parkpilot.recording import codec
 from parkpilot.recording.inspection import outcome_line, slot_label
-from parkpilot.recording.plans import recorded_plans
+from parkpilot.recording.plans import car_frame_plans, place
 from parkpilot.recording.reader import EpisodeReader
 from parkpilot.types import Gear, VehicleParams
 from parkpilot.viz.mp4 import Mp4Writer, read_back
@@ -113,7 +113,7 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
     latest: dict[str, np.ndarray] = {}
     trail: list[tuple[float, float]] = []
     try:
-        plans = {p.tick: p.points for p in recorded_plans(reader)}    # the driver's plan, world frame
+        plans = car_frame_plans(reader)    # the driver's plan by tick, placed with the tick's estimate below
     except RecordingError:
         plans = {}                        # display only: the rest of the file is checked as it is drawn
     plan = None
@@ -132,7 +132,8 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
                               _RED if e["kind"] in ("emergency_stop", "fault") else _AMBER)
             if tick.mode is not None:
                 mode = tick.mode
-            plan = plans.get(tick.index, plan)
+            if tick.index in plans:
+                plan = place(tick.ego, plans[tick.index]) if tick.ego is not None else None
             if tick.bundle is not None:
                 for name, f in tick.bundle.cameras.items():
                     latest[name] = f.image

@@ -80,11 +80,9 @@ def _model(args) -> str | None:
     model = args.model or shipped_model()
     if model is None:
         return None
-    from parkpilot.commands.eval import check_ablation
-    switches = check_ablation(model, None)          # a missing or damaged checkpoint: one line, now
-    if args.no_cameras and switches["use_cameras"]:
-        raise ConfigError("this model needs the cameras; drop --no-cameras (or add --expert-only)",
-                          field="--no-cameras")
+    from parkpilot.commands.eval import model_switches
+    # a missing or damaged checkpoint, or one that reads the cameras with --no-cameras: one line, now
+    model_switches(model, None, args.no_cameras, hint=" (or add --expert-only)")
     return str(model)
 
 
@@ -127,8 +125,8 @@ def run(args) -> int:
     output_dir(out, field="--out")
     if args.short <= 0 and args.long <= 0:
         raise ConfigError("nothing to run: --short and --long are both 0", field="short")
-    if not (args.timeout > 0 and args.timeout < 1e6):
-        raise ConfigError(f"must be a positive number of seconds, got {args.timeout}", field="--timeout")
+    from parkpilot.commands.eval import check_timeout
+    check_timeout(args.timeout)
     model = _model(args)
     run_dir = _fresh_dir(out / "recordings")
     output_dir(run_dir, field="--out")

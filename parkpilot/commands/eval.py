@@ -103,6 +103,21 @@ def check_ablation(checkpoint: str, ablate: str | None) -> dict:
     return {ABLATIONS[k]: v for k, v in switches.items()}
 
 
+def model_switches(checkpoint: str, ablate: str | None, no_cameras: bool, *, hint: str = "") -> dict:
+    """check_ablation, and refuses --no-cameras for a model that reads the cameras (`hint`: the caller's
+    other way out, appended to the message)."""
+    switches = check_ablation(checkpoint, ablate)
+    if no_cameras and switches["use_cameras"]:
+        raise ConfigError(f"this model needs the cameras; drop --no-cameras{hint}", field="--no-cameras")
+    return switches
+
+
+def check_timeout(seconds: float | None) -> None:
+    """--timeout (None: the judge's default) must be a positive number of seconds."""
+    if seconds is not None and not (seconds > 0 and seconds < 1e6):
+        raise ConfigError(f"must be a positive number of seconds, got {seconds}", field="--timeout")
+
+
 def training_seeds(provenance: dict) -> set[int]:
     """Seeds of the training recordings a checkpoint lists (from collect's file names)."""
     out = set()
@@ -183,8 +198,7 @@ def run(args) -> int:
                               f"{SHIPPED_MODEL})", field="--model")
     if args.planner_latency is not None and not args.planner_latency >= 0:
         raise ConfigError(f"must be >= 0 s, got {args.planner_latency}", field="--planner-latency")
-    if args.timeout is not None and not (args.timeout > 0 and args.timeout < 1e6):
-        raise ConfigError(f"must be a positive number of seconds, got {args.timeout}", field="--timeout")
+    check_timeout(args.timeout)
     if args.expert and (args.corrupt or args.ablate or args.planner_latency is not None or args.hide_past):
         raise ConfigError("--corrupt, --ablate, --planner-latency and --hide-past apply to --model only",
                           field="--expert")
@@ -208,9 +222,7 @@ def run(args) -> int:
     if args.model:
         from parkpilot.learning import checkpoint as ckpt
         prov = ckpt.read_provenance(args.model)
-        switches = check_ablation(args.model, args.ablate)
-        if args.no_cameras and switches["use_cameras"]:
-            raise ConfigError("this model needs the cameras; drop --no-cameras", field="--no-cameras")
+        switches = model_switches(args.model, args.ablate, args.no_cameras)
         overlap = sorted(training_seeds(prov) & set(range(args.seed, args.seed + args.episodes)))
         meta.update({"model": switches, "provenance": {k: prov.get(k) for k in (
             "git_commit", "steps", "epoch", "samples", "train_minutes", "seed", "torch")},
@@ -278,5 +290,5 @@ def print_summary(s: dict, file=None) -> None:
           file=file)
 
 
-__all__ = ["register", "run", "check_ablation", "ABLATIONS"]
+__all__ = ["register", "run", "check_ablation", "model_switches", "check_timeout", "ABLATIONS"]
 

@@ -31,25 +31,37 @@ def _car_frame_points(payload: bytes) -> np.ndarray | None:
     return pts if len(pts) and np.isfinite(pts).all() else None
 
 
-def recorded_plans(reader: EpisodeReader, every_s: float = 0.0) -> list[RecordedPlan]:
-    """Each recorded plan (with `every_s` > 0: the first one, then one at least every_s later), placed
-    with the EKF pose of its tick; ticks without a pose estimate have none."""
-    local: dict[int, np.ndarray] = {}
+def car_frame_plans(reader: EpisodeReader) -> dict[int, np.ndarray]:
+    """The recorded plans by tick index, in the `car` frame of their tick (one pass over that channel)."""
+    out: dict[int, np.ndarray] = {}
     for _schema, _channel, message in reader.raw_messages(PLAN):
         pts = _car_frame_points(message.data)
         if pts is not None:
-            local[message.sequence] = pts
+            out[message.sequence] = pts
+    return out
+
+
+def place(ego, pts: np.ndarray) -> np.ndarray | None:
+    """A car-frame plan in the world frame, with the tick's EKF estimate; None without a pose estimate."""
+    if ego is None or not (math.isfinite(ego.x) and math.isfinite(ego.y) and math.isfinite(ego.yaw)):
+        return None
+    return ego.pose.transform_points(pts)
+
+
+def recorded_plans(reader: EpisodeReader, every_s: float = 0.0) -> list[RecordedPlan]:
+    """Each recorded plan (with `every_s` > 0: the first one, then one at least every_s later), placed
+    with the EKF pose of its tick; ticks without a pose estimate have none."""
+    local = car_frame_plans(reader)
     if not local:
         return []
     out: list[RecordedPlan] = []
     next_t = -math.inf
     for msg in reader.messages(codec.EGO):
         pts = local.get(msg.tick)
-        ego = msg.value
-        if pts is None or ego is None or not (math.isfinite(ego.x) and math.isfinite(ego.y)
-                                               and math.isfinite(ego.yaw)) or msg.t < next_t:
+        world = place(msg.value, pts) if pts is not None and msg.t >= next_t else None
+        if world is None:
             continue
-        out.append(RecordedPlan(msg.tick, float(msg.t), ego.pose.transform_points(pts)))
+        out.append(RecordedPlan(msg.tick, float(msg.t), world))
         if every_s > 0:
             next_t = msg.t + every_s
     return out
