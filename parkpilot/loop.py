@@ -61,6 +61,9 @@ class PlanStatus:
     # /planning/expert_plan for the dataset's `expert_plan` labels; drivers/perturb.py); the supervisor
     # does not read it
     expert_plan: Any = None
+    # the model's latest scene description (drivers/policy.py; None: none generated yet); recorded on
+    # /planning/description when it changes
+    description: str | None = None
 
 
 def mpc_status_of(last_status: str) -> str:
@@ -208,8 +211,8 @@ class DriveLoop:
                           keys=list(keys))
             if events:
                 kwargs["events"] = events
-            if plan is not None and plan.points is not None:
-                kwargs["plan"] = plan            # for Foxglove's 3D view (/planning/trajectory)
+            if plan is not None and (plan.points is not None or plan.description):
+                kwargs["plan"] = plan            # for Foxglove (/planning/trajectory, /planning/description)
             if plan is not None and plan.expert_plan is not None:
                 kwargs["expert_plan"] = plan.expert_plan
             frames = getattr(self.vehicle, "tick_frames", None)    # a CAN car: this tick's raw frames

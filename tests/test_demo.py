@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from parkpilot.cli import main
-from parkpilot.recording.plans import _car_frame_points, recorded_plans
+from parkpilot.recording.plans import _car_frame_points, recorded_descriptions, recorded_plans
 from parkpilot.recording.reader import EpisodeReader
 
 
@@ -49,6 +49,17 @@ def test_the_recorded_plans_are_placed_at_the_car(demo_run):
         assert np.hypot(p.points[0, 0] - ego.x, p.points[0, 1] - ego.y) < 1.5
     thinned = recorded_plans(reader, every_s=2.0)
     assert 1 <= len(thinned) < len(plans) and all(b.t - a.t >= 2.0 for a, b in zip(thinned, thinned[1:]))
+
+
+def test_the_model_describes_the_scene_for_the_video(demo_run):
+    """The demo's model generates its scene description (once a second): it is recorded where it changed,
+    for the video's description strip; the expert's recording has none."""
+    out, _ = demo_run
+    said = recorded_descriptions(EpisodeReader(next((out / "recordings").glob("policy_*.mcap"))))
+    assert said and all(t.strip() for t in said.values())
+    texts = [said[k] for k in sorted(said)]
+    assert all(a != b for a, b in zip(texts, texts[1:]))          # written on a change only
+    assert recorded_descriptions(EpisodeReader(next((out / "recordings").glob("expert_*.mcap")))) == {}
 
 
 @pytest.mark.parametrize("payload", [b"", b"{", b'{"poses": 3}', b'{"poses": [{"position": {"x": "a"}}]}',

@@ -47,7 +47,7 @@ def _quat_matrix(q: dict) -> np.ndarray:
 
 def test_channels_and_their_foxglove_schemas(rec):
     reader = EpisodeReader(rec)
-    assert reader.metadata.schema_version == "1.4"
+    assert reader.metadata.schema_version == "1.5"
     schemas = {c.topic: s.name for s, c, _m in reader.raw_messages()}
     assert schemas["/tf"] == "foxglove.FrameTransforms" and schemas["/scene/lot"] == "foxglove.SceneUpdate"
     assert schemas["/planning/trajectory"] == "foxglove.PosesInFrame"
@@ -187,6 +187,33 @@ def test_the_scene_update_falls_back_to_the_recorded_scene_text(rec, tmp_path):
     entities = {e["id"]: e for e in msg[2]["entities"]}
     occupied = src.metadata.extra["episode"]["occupied"]
     assert len(entities["parked_cars"]["cubes"]) == len(occupied) and "target_slot" in entities
+
+
+def test_the_description_is_written_where_it_changes_and_read_back_for_pictures(rec, tmp_path):
+    """/planning/description (foxglove.Log, 1.5): the policy's scene description on the ticks where it
+    changed, valid against its schema, skipped by parkpilot's readers, read back by recording/plans.py."""
+    from parkpilot.loop import PlanStatus
+    from parkpilot.recording.plans import recorded_descriptions
+    from parkpilot.recording.writer import EpisodeWriter
+    said = [None, "target: B07; distance: near", "target: B07; distance: near", None,
+            "target: B07; distance: near", "target: B07; bearing: left", ""]
+    src = EpisodeReader(rec)
+    out = tmp_path / "described.mcap"
+    w = EpisodeWriter(out, src.metadata)
+    for tick, text in zip(src.iter_ticks(decode_images=False), said):
+        kw = tick.write_kwargs()
+        kw["bundle"] = None
+        kw["plan"] = PlanStatus(None, description=text)      # no points: the description alone is written
+        w.write_tick(**kw)
+    w.finish({})
+    logs = _messages(out, fox.DESCRIPTION)
+    assert [(seq, d["message"], d["level"], d["name"]) for seq, _t, d in logs] == [
+        (1, said[1], fox.LOG_INFO, "parkpilot.policy"), (5, said[5], fox.LOG_INFO, "parkpilot.policy")]
+    assert "/planning/trajectory" not in EpisodeReader(out).topics()
+    assert recorded_descriptions(EpisodeReader(out)) == {1: said[1], 5: said[5]}
+    assert recorded_descriptions(EpisodeReader(rec)) == {}       # the expert says nothing
+    assert fox.DESCRIPTION not in {m.topic for m in EpisodeReader(out).messages(decode_images=False)}
+    validate_every_message(out)
 
 
 def test_the_layout_opens_the_scene_the_cameras_and_the_plots(rec):

@@ -91,7 +91,7 @@ def test_a_key_takes_over_in_the_same_tick(drive):
 def test_the_recording_shows_the_sequence_with_reasons(drive):
     *_, path = drive
     rd = EpisodeReader(path)
-    assert rd.metadata.schema_version == "1.4"
+    assert rd.metadata.schema_version == "1.5"
     ticks = list(rd.iter_ticks(decode_images=False))
     kinds = [e["kind"] for t in ticks for e in t.events]
     assert "engage_refused" in kinds and kinds.index("engage") < kinds.index("takeover")

@@ -82,7 +82,7 @@ def test_round_trip_every_record_type(tmp_path):
               "driver", "episode_range", "extra"):
         assert getattr(m, f) == getattr(meta, f), f
     assert m.vehicle == VehicleParams().to_dict()
-    assert m.schema_version == "1.4" and m.start_time and m.end_time and m.parkpilot_version
+    assert m.schema_version == "1.5" and m.start_time and m.end_time and m.parkpilot_version
     assert r.recovery is None
     assert r.ticks == len(ticks)
     assert r.topics()["/command/policy"] == 1 and r.topics()["/ground_truth/vehicle"] == 25
@@ -134,7 +134,7 @@ def test_file_is_standard_mcap_with_json_schemas(tmp_path):
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
     assert set(meta) == {"parkpilot.episode", "parkpilot.outcome"}
     ep = meta["parkpilot.episode"]
-    assert ep["schema_version"] == "1.4"
+    assert ep["schema_version"] == "1.5"
     assert json.loads(ep["vehicle"])["wheelbase"] == VehicleParams().wheelbase
     assert isinstance(json.loads(ep["cameras"]), list) and json.loads(ep["seed"]) == 7
     assert json.loads(meta["parkpilot.outcome"]["outcome"])["outcome"] == "success"

@@ -3,8 +3,10 @@ camera thumbnails, headless (OpenCV draws, PyAV encodes: parkpilot/viz/mp4.py). 
 recorded scene and episode (parked cars, target slot) and the ground-truth car; real-car recordings draw the
 estimated path on a plain grid (no map needed). Both draw the driver's plan as recorded on
 /planning/trajectory (bright while the autonomy is engaged). On the frames: time, speed, gear, the
-supervisor's mode (a banner for a few seconds after each change, with its reasons), a collision (marker at
-the contact point and a banner from its time on) and, over the last seconds, the recorded outcome."""
+supervisor's mode (a banner for a few seconds after each change, with its reasons), the model's latest scene
+description (recorded on /planning/description where it changed; a strip along the bottom), a collision
+(marker at the contact point and a banner from its time on) and, over the last seconds, the recorded
+outcome."""
 from __future__ import annotations
 
 import math
@@ -19,7 +21,7 @@ from parkpilot.errors import ConfigError, RecordingError
 from parkpilot.geometry import Pose2
 from parkpilot.recording import codec
 from parkpilot.recording.inspection import outcome_line, slot_label
-from parkpilot.recording.plans import car_frame_plans, place
+from parkpilot.recording.plans import car_frame_plans, place, recorded_descriptions
 from parkpilot.recording.reader import EpisodeReader
 from parkpilot.types import Gear, VehicleParams
 from parkpilot.viz.mp4 import Mp4Writer, read_back
@@ -114,9 +116,10 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
     trail: list[tuple[float, float]] = []
     try:
         plans = car_frame_plans(reader)    # the driver's plan by tick, placed with the tick's estimate below
+        descriptions = recorded_descriptions(reader)     # the model's scene description where it changed
     except RecordingError:
-        plans = {}                        # display only: the rest of the file is checked as it is drawn
-    plan = None
+        plans, descriptions = {}, {}      # display only: the rest of the file is checked as it is drawn
+    plan = description = None
     next_t = None
     frames = 0
     last_pose = None
@@ -134,6 +137,7 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
                 mode = tick.mode
             if tick.index in plans:
                 plan = place(tick.ego, plans[tick.index]) if tick.ego is not None else None
+            description = descriptions.get(tick.index, description)
             if tick.bundle is not None:
                 for name, f in tick.bundle.cameras.items():
                     latest[name] = f.image
@@ -166,13 +170,18 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
                 lines.append(f"steer {math.degrees(final.steering_wheel_angle):+5.0f} deg  "
                              f"thr {final.throttle:.2f}  brk {final.brake:.2f}")
             frame = compose_frame(img, latest, cams_order, thumb, lines)
+            row = 0
+            if description is not None:      # the lowest strip, under the events: it is there all along
+                _banner(frame, f"model: {description}", _BLUE, row=row)
+                row += 1
             if banner is not None and tick.t <= banner[0]:
-                _banner(frame, banner[1], banner[2], row=0)
+                _banner(frame, banner[1], banner[2], row=row)
             if collision is not None and tick.t + 1e-9 >= collision["t"]:
-                _banner(frame, f"COLLISION with {collision['name']} at {collision['t']:.2f} s", _RED, row=1)
+                _banner(frame, f"COLLISION with {collision['name']} at {collision['t']:.2f} s", _RED,
+                        row=row + 1)
             if reader.outcome is not None and tick.t >= end_t - OUTCOME_S:
-                _banner(frame, outcome_line(outcome, slot_label(meta)), _GREEN if outcome.get("success") else _RED, row=2,
-                        big=True)
+                _banner(frame, outcome_line(outcome, slot_label(meta)), _GREEN if outcome.get("success") else _RED,
+                        row=row + 2, big=True)
             writer.write(frame)
             frames += 1
         writer.close()

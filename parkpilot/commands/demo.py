@@ -3,9 +3,9 @@
 range, through the same loop, MPC and safety supervisor as `eval`, with one scripted-expert episode beside
 it as the reference; all episodes share one pool of worker processes. Prints the closed-loop metric table,
 and writes DIR/demo_paths.png (the driven paths over the lot, with the model's predicted trajectories
-every 2 s), DIR/demo_episode.mp4 (one model episode: the top-down view with its plan, the four camera views
-and the HUD) and the recordings. Without a shipped model (or with `--expert-only`) the expert drives them
-all, as before a model shipped.
+every 2 s), DIR/demo_episode.mp4 (one model episode: the top-down view with its plan, the four camera views,
+the HUD and the model's scene description, generated once a second) and the recordings. Without a shipped
+model (or with `--expert-only`) the expert drives them all, as before a model shipped.
 
 If a part it needs is missing (estimator, controller, renderer, recorder) it says which and stops with
 exit code 1 instead of a traceback.
@@ -33,6 +33,7 @@ _COLOURS = [(255, 80, 255), (0, 220, 255), (80, 255, 80), (255, 160, 0), (0, 80,
 # not hold the demo for the 5 minutes of eval's long-range default.
 DEMO_TIMEOUT_S = 60.0
 DEMO_PLANNER_LATENCY_S = 0.05        # as the shipped figures were measured: deterministic, not the clock's
+DEMO_DESCRIBE_PERIOD_S = 1.0         # the model describes the scene once a second (recorded; in the video)
 PLANS_EVERY_S = 2.0                  # predicted trajectories drawn on the path plot
 VIDEO_FPS = 10.0
 
@@ -95,7 +96,8 @@ def _configs(args, run_dir: Path, model: str | None) -> list:
     if model is not None:
         from parkpilot.drivers.policy import PolicyConfig
         drive = dict(driver="policy", policy=PolicyConfig(checkpoint=model,
-                                                          planner_latency_s=DEMO_PLANNER_LATENCY_S),
+                                                          planner_latency_s=DEMO_PLANNER_LATENCY_S,
+                                                          describe_period_s=DEMO_DESCRIBE_PERIOD_S),
                      judge=JudgeConfig(timeout_s=args.timeout))
     out = []
     # Short episodes use seeds seed.., long ones seed+1000.. (so the two sets never collide).

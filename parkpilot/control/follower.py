@@ -34,6 +34,10 @@ class TrackerConfig:
     stop_margin: float = 0.02           # m: brake for the point when this close (or at stopping distance)
     presteer_tolerance: float = 0.05    # rad road wheel: turn the wheels at standstill beyond this
     presteer_lookahead: float = 0.4     # m of path whose curvature the wheels are set for
+    # s: pre-steering gives way to tracking after this long at standstill, across new paths (inf: never).
+    # A model's fresh plan every 0.1 s can ask for another angle each time (lock to lock, for a zigzag
+    # it predicted), and waiting for the wheels to get there would hold the car at the start for good.
+    presteer_max_s: float = math.inf
     search_back: float = 0.5            # m: projection window behind the last progress ...
     search_ahead: float = 3.0           # ... and ahead of it (plus 1 s of travel)
     min_step: float = DEFAULT_MIN_STEP
@@ -67,6 +71,7 @@ class Follower:
         self._fresh = True                  # search the whole segment for the first projection
         self._presteered = -1               # index of the segment whose start was pre-steered
         self._last_kind = ""                # kind of the previous directive (kept across set_path)
+        self._presteer_t0: float | None = None      # when the current run of presteer directives began
 
     # --- the path ----------------------------------------------------------------------------------
 
@@ -111,6 +116,10 @@ class Follower:
     def tick(self, ego: EgoState) -> Directive:
         d = self._tick(ego)
         self._last_kind = d.kind
+        if d.kind != "presteer":
+            self._presteer_t0 = None
+        elif self._presteer_t0 is None or ego.t < self._presteer_t0:     # (a clock gone back: a new run)
+            self._presteer_t0 = ego.t
         return d
 
     def _tick(self, ego: EgoState) -> Directive:
@@ -151,7 +160,8 @@ class Follower:
             # is its to handle. It may want another angle, e.g. to take out a lateral offset, and the
             # two must not fight (a model's fresh trajectory every tick would re-trigger this).
             delta = self._presteer_angle(seg)
-            if abs(ego.wheel_angle - delta) > cfg.presteer_tolerance:
+            waited = 0.0 if self._presteer_t0 is None else ego.t - self._presteer_t0
+            if abs(ego.wheel_angle - delta) > cfg.presteer_tolerance and waited < cfg.presteer_max_s:
                 return Directive("presteer", ego.gear, wheel_angle=delta)
             self._presteered = self.index
         window = make_window(seg, self.s, ego.v, self.horizon, self.dt, ends, cfg.speeds)

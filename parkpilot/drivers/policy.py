@@ -69,6 +69,13 @@ class PolicyConfig:
     # long episodes: AOE 3.4 / 5.3 deg with 0, 1.4 / 0.9 deg with 1 m, 2 m worse; a heading-weighted MPC for
     # the final approach, as the expert's, made it worse)
     tangent_span_m: float = 1.0
+    # The plan the MPC follows: points needing more than this acceleration against their neighbours are
+    # prediction errors, replaced by their neighbours' mean (control/plan_filter.py; 0: followed as
+    # predicted). The open-loop figures score the prediction as it came.
+    max_plan_accel: float = 4.0
+    # Pre-steering at standstill gives way to tracking after this long (TrackerConfig.presteer_max_s):
+    # lock to lock takes 1.75 s at the simulator's wheel rate.
+    presteer_max_s: float = 2.0
 
     def __post_init__(self):
         if not (isinstance(self.planning_hz, (int, float)) and math.isfinite(self.planning_hz)
@@ -84,10 +91,11 @@ class PolicyConfig:
                               source="PolicyConfig", field="corrupt")
         if not self.describe_period_s >= 0:
             raise ConfigError("must be >= 0", source="PolicyConfig", field="describe_period_s")
-        v = self.tangent_span_m
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
-            raise ConfigError(f"must be a finite number >= 0, got {v!r}", source="PolicyConfig",
-                              field="tangent_span_m")
+        for name in ("tangent_span_m", "max_plan_accel", "presteer_max_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"must be a finite number >= 0, got {v!r}", source="PolicyConfig",
+                                  field=name)
 
 
 # --- the planner, loaded once per process ----------------------------------------------------------
@@ -134,11 +142,16 @@ class PlanRecord:
 
     t0: float
     pose: Pose2
-    points: np.ndarray                       # (N, 2) ego frame at t0
+    points: np.ndarray                       # (N, 2) ego frame at t0, as predicted (the open-loop figures)
     dt: float
     latency_s: float
     ready_t: float
     applied_t: float | None = None
+    follow: np.ndarray | None = None         # (N, 2) what the MPC follows (plan_filter); None: `points`
+
+    @property
+    def followed(self) -> np.ndarray:
+        return self.points if self.follow is None else self.follow
 
 
 @dataclass
@@ -172,6 +185,7 @@ class PolicyDriver:
         # the expert's speed bounds: the model's plans copy the expert's, at its speeds
         self.mpc = MpcController(self.params, MpcConfig(time_budget_ms=config.mpc_time_budget_ms),
                                  TrackerConfig(tangent_span_m=float(config.tangent_span_m),
+                                               presteer_max_s=float(config.presteer_max_s),
                                                speeds=tracker_limits()))
         self._lock = threading.Lock()
         self._wake = threading.Condition(self._lock)
@@ -237,18 +251,18 @@ class PolicyDriver:
 
     def plan_status(self, ego: EgoState):
         """For the supervisor: the active plan's observation time, its points in the current ego frame,
-        and the MPC's status."""
+        and the MPC's status; for the recording, the latest scene description."""
         from parkpilot.loop import PlanStatus, mpc_status_of
         a = self.active
         if a is None:
-            return PlanStatus(None)
-        pts = ego.pose.inverse_transform_points(a.pose.transform_points(a.points))
-        return PlanStatus(a.t0, pts, mpc_status_of(self.mpc.last_status))
+            return PlanStatus(None, description=self.description)
+        pts = ego.pose.inverse_transform_points(a.pose.transform_points(a.followed))
+        return PlanStatus(a.t0, pts, mpc_status_of(self.mpc.last_status), description=self.description)
 
     def predicted_world(self) -> np.ndarray | None:
         """The active plan in world coordinates (for the HUD)."""
         a = self.active
-        return None if a is None else a.pose.transform_points(a.points)
+        return None if a is None else a.pose.transform_points(a.followed)
 
     # --- lockstep ----------------------------------------------------------------------------------
     def _lockstep_step(self, ego: EgoState, view: SensorBundle | None) -> None:
@@ -285,7 +299,7 @@ class PolicyDriver:
         rec.applied_t = ego.t
         self.active = rec
         # re-expressed for the pose reached since the observation: the MPC reads them in the current frame
-        pts = ego.pose.inverse_transform_points(rec.pose.transform_points(rec.points))
+        pts = ego.pose.inverse_transform_points(rec.pose.transform_points(rec.followed))
         self.trajectory = Trajectory(pts, rec.dt, ego.t)
 
     def _run_planner(self, ego: EgoState, describe: bool) -> tuple[PlanRecord | None, str | None]:
@@ -306,7 +320,11 @@ class PolicyDriver:
             return None, None
         self.stats.plans += 1
         self.stats.latencies_s.append(latency)
-        rec = PlanRecord(ego.t, ego.pose, pts, float(res.trajectory.dt), latency, ego.t + latency)
+        from parkpilot.control.plan_filter import limit_acceleration
+        dt = float(res.trajectory.dt)
+        follow = limit_acceleration(pts, dt, self.config.max_plan_accel) if self.config.max_plan_accel > 0 \
+            else None
+        rec = PlanRecord(ego.t, ego.pose, pts, dt, latency, ego.t + latency, follow=follow)
         self.plans.append(rec)
         return rec, res.description
 

@@ -11,6 +11,8 @@ types, JSON-encoded as every other channel is:
   then at most once a second, so the Image panel can overlay the 3D scene.
 - `/planning/trajectory` (foxglove.PosesInFrame): a planned or predicted path in the `car` frame, on the
   ticks that have one.
+- `/planning/description` (foxglove.Log, schema 1.5): the model's scene description, on the ticks where
+  it changed (Foxglove's Log panel lists them; `replay --video` and the demo's video show the latest).
 
 They are derived from what the tick already holds (and from the metadata), so readers of parkpilot's own
 records skip them (their schemas are not parkpilot's), and older readers keep working. The JSON schemas
@@ -28,6 +30,7 @@ TF = "/tf"
 SCENE = "/scene/lot"
 CALIBRATION_PREFIX = "/calibration/"
 PLAN = "/planning/trajectory"
+DESCRIPTION = "/planning/description"
 
 WORLD, CAR, CAR_TRUTH = "world", "car", "car_truth"
 CALIBRATION_PERIOD_S = 1.0
@@ -38,6 +41,9 @@ FRAME_TRANSFORMS = "foxglove.FrameTransforms"
 SCENE_UPDATE = "foxglove.SceneUpdate"
 CAMERA_CALIBRATION = "foxglove.CameraCalibration"
 POSES_IN_FRAME = "foxglove.PosesInFrame"
+LOG = "foxglove.Log"
+LOG_INFO = 2                 # foxglove.LogLevel: 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL
+DESCRIPTION_SOURCE = "parkpilot.policy"
 
 
 def calibration_topic(camera: str) -> str:
@@ -152,6 +158,12 @@ def poses_in_frame(t: float, points_xy, frame_id: str = CAR) -> dict:
             yaw = math.atan2(dy, dx)          # else: the heading of the point before (or 0)
         poses.append(_short_pose(x, y, 0.05, yaw))
     return {"timestamp": _stamp(t), "frame_id": frame_id, "poses": poses}
+
+
+def log_message(t: float, text: str, name: str = DESCRIPTION_SOURCE) -> dict:
+    """A line of text at time t (foxglove.Log, level INFO); `name`: who said it."""
+    return {"timestamp": _stamp(t), "level": LOG_INFO, "message": str(text), "name": name, "file": "",
+            "line": 0}
 
 
 # --- the lot -----------------------------------------------------------------------------------------
@@ -301,6 +313,12 @@ SCHEMAS: dict[str, dict] = {
     POSES_IN_FRAME: dict(_o(POSES_IN_FRAME, "A planned or predicted path in the car frame at the time of "
                             "planning", {"timestamp": _TIME, "frame_id": _STR, "poses": _arr(_POSE)}),
                          **{"$schema": _D}),
+    LOG: dict(_o(LOG, "A line of text: the model's scene description",
+                 {"timestamp": _TIME, "level": {"type": "integer", "enum": [0, 1, 2, 3, 4, 5],
+                                                "description": "0 UNKNOWN, 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, "
+                                                               "5 FATAL"},
+                  "message": _STR, "name": dict(_STR, description="who wrote it"), "file": _STR,
+                  "line": {"type": "integer", "minimum": 0}}), **{"$schema": _D}),
 }
 
 
@@ -311,6 +329,8 @@ def schema_for_topic(topic: str) -> str | None:
         return SCENE_UPDATE
     if topic == PLAN:
         return POSES_IN_FRAME
+    if topic == DESCRIPTION:
+        return LOG
     if topic.startswith(CALIBRATION_PREFIX):
         return CAMERA_CALIBRATION
     return None

@@ -1,7 +1,8 @@
 """The plans a recording shows on `/planning/trajectory` (the driver's planned or predicted path, written
 for Foxglove at most every 0.2 s, in the `car` frame of that tick: the EKF estimate), back in the world
-frame, for pictures: the demo's and eval's path plots and `replay --video`. Display only: parkpilot's
-own readers do not read this channel, and a damaged plan message is skipped, not an error."""
+frame, and the model's scene descriptions on `/planning/description` (schema 1.5), for pictures: the
+demo's and eval's path plots and `replay --video`. Display only: parkpilot's own readers do not read these
+channels, and a damaged message is skipped, not an error."""
 from __future__ import annotations
 
 import json
@@ -11,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from parkpilot.recording import codec
-from parkpilot.recording.foxglove import PLAN
+from parkpilot.recording.foxglove import DESCRIPTION, PLAN
 from parkpilot.recording.reader import EpisodeReader
 
 
@@ -64,4 +65,18 @@ def recorded_plans(reader: EpisodeReader, every_s: float = 0.0) -> list[Recorded
         out.append(RecordedPlan(msg.tick, float(msg.t), world))
         if every_s > 0:
             next_t = msg.t + every_s
+    return out
+
+
+def recorded_descriptions(reader: EpisodeReader) -> dict[int, str]:
+    """The scene descriptions by tick index (each written on the tick it changed; one pass over that
+    channel). Files older than 1.5, and drives without a model, have none."""
+    out: dict[int, str] = {}
+    for _schema, _channel, message in reader.raw_messages(DESCRIPTION):
+        try:
+            text = json.loads(message.data)["message"]
+        except (ValueError, KeyError, TypeError):
+            continue
+        if isinstance(text, str) and text.strip():
+            out[message.sequence] = text.strip()
     return out

@@ -17,7 +17,9 @@ from parkpilot.errors import RecordingError
 # 1.4: /planning/expert_plan (parkpilot.ExpertPlan): the expert's plan from each tick's estimate as a timed
 #      trajectory (the dataset's `expert_plan` labels) and whether the tick's command was perturbed
 #      (collect --perturb). Older files have none: Tick.expert_plan is None, Tick.perturbed False.
-SCHEMA_VERSION = "1.4"
+# 1.5: /planning/description (foxglove.Log): the policy's scene description, on the ticks where it changed
+#      (display only, as /planning/trajectory: recording/plans.py reads it for the video).
+SCHEMA_VERSION = "1.5"
 READABLE_MAJOR = 1
 
 

@@ -93,6 +93,7 @@ class EpisodeWriter:
         self._cameras = _calibrations(self.metadata.cameras)     # name -> CameraCalibration, for Foxglove
         self._calibration_due: dict[str, float] = {}             # name -> next time its calibration is due
         self._plan_due = -math.inf
+        self._description: str | None = None      # the last one written on /planning/description
         self.first_t: float | None = None
         self.last_t: float | None = None
         self._state = "open"
@@ -137,7 +138,9 @@ class EpisodeWriter:
         `events`: the supervisor's events of this tick (SupervisorEvent.to_dict()), on /supervisor/events.
         `can_frames`: a CAN car's raw frames of this tick (received and sent), on /can/frames.
         `plan`: the autonomous driver's plan of this tick (loop.PlanStatus: `points`, (N, 2) in the current
-        ego frame), on /planning/trajectory for Foxglove at most every PLAN_PERIOD_S (it is not read back).
+        ego frame), on /planning/trajectory for Foxglove at most every PLAN_PERIOD_S, and its `description`
+        (the model's scene description) on /planning/description when it changed (schema 1.5); parkpilot's
+        own readers skip both (recording/plans.py reads them for pictures).
         `expert_plan`: the expert's timed plan and this tick's perturbation (types.ExpertPlan), on
         /planning/expert_plan every tick it is given (schema 1.4; read back as Tick.expert_plan).
         Foxglove's scene channels (/tf, /scene/lot, /calibration/NAME; parkpilot/recording/foxglove.py) are
@@ -200,7 +203,8 @@ class EpisodeWriter:
             raise RecordingError(f"cannot write recording: {exc}", source=str(self.partial_path)) from None
 
     def _add_foxglove(self, add, t: float, bundle, ego, truth, plan) -> None:
-        """Foxglove's view of this tick: transforms, camera calibrations, the lot (first tick), the plan."""
+        """Foxglove's view of this tick: transforms, camera calibrations, the lot (first tick), the plan and
+        the scene description."""
         if self.ticks == 0:
             lot = _lot_update(self.metadata, t)
             if lot is not None:
@@ -228,6 +232,10 @@ class EpisodeWriter:
             self._plan_due = t + fox.PLAN_PERIOD_S
             at = ego.t if ego is not None else t
             add(fox.PLAN, t, fox.poses_in_frame(at, points))
+        text = getattr(plan, "description", None)
+        if text and text != self._description:        # written when it changes, not every tick
+            self._description = text
+            add(fox.DESCRIPTION, t, fox.log_message(t, text))
 
     def _flush_due(self, t: float) -> bool:
         return (t - self._synced_t >= self.flush_interval_s or t < self._synced_t
