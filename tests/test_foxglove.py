@@ -235,6 +235,8 @@ def test_the_layout_opens_the_scene_the_cameras_and_the_plots(rec):
     for m in images:
         assert m["imageTopic"] in topics and m["calibrationTopic"] in topics
         assert m["calibrationTopic"] == "/calibration/" + m["imageTopic"].split("/")[-1]
+    logs = [panels[i] for i in ids if i.startswith("RosOut!")]           # Foxglove's Log panel
+    assert [p["topicToRender"] for p in logs] == [fox.DESCRIPTION]
     plotted = [p["value"] for i in ids if i.startswith("Plot!") for p in panels[i]["paths"]]
     assert "/estimation/ego_state.v" in plotted and "/command/final.steering_wheel_angle" in plotted
     for path in plotted:                                     # each series names a topic and a field it has
