@@ -21,7 +21,7 @@ from parkpilot.errors import ConfigError, RecordingError
 from parkpilot.geometry import Pose2
 from parkpilot.recording import codec
 from parkpilot.recording.inspection import outcome_line, slot_label
-from parkpilot.recording.plans import car_frame_plans, place, recorded_descriptions
+from parkpilot.recording.plans import display_channels, place
 from parkpilot.recording.reader import EpisodeReader
 from parkpilot.types import Gear, VehicleParams
 from parkpilot.viz.mp4 import Mp4Writer, read_back
@@ -115,8 +115,9 @@ def write_video(path: str | Path, out: str | Path, *, fps: float = 25.0, size: t
     latest: dict[str, np.ndarray] = {}
     trail: list[tuple[float, float]] = []
     try:
-        plans = car_frame_plans(reader)    # the driver's plan by tick, placed with the tick's estimate below
-        descriptions = recorded_descriptions(reader)     # the model's scene description where it changed
+        # the driver's plan by tick (placed with the tick's estimate below) and the model's scene
+        # description where it changed, in one pass
+        plans, descriptions = display_channels(reader)
     except RecordingError:
         plans, descriptions = {}, {}      # display only: the rest of the file is checked as it is drawn
     plan = description = None

@@ -143,15 +143,11 @@ class PlanRecord:
     t0: float
     pose: Pose2
     points: np.ndarray                       # (N, 2) ego frame at t0, as predicted (the open-loop figures)
+    followed: np.ndarray                     # (N, 2) the same made drivable: what the MPC follows (plan_filter)
     dt: float
     latency_s: float
     ready_t: float
     applied_t: float | None = None
-    follow: np.ndarray | None = None         # (N, 2) what the MPC follows (plan_filter); None: `points`
-
-    @property
-    def followed(self) -> np.ndarray:
-        return self.points if self.follow is None else self.follow
 
 
 @dataclass
@@ -322,9 +318,8 @@ class PolicyDriver:
         self.stats.latencies_s.append(latency)
         from parkpilot.control.plan_filter import limit_acceleration
         dt = float(res.trajectory.dt)
-        follow = limit_acceleration(pts, dt, self.config.max_plan_accel) if self.config.max_plan_accel > 0 \
-            else None
-        rec = PlanRecord(ego.t, ego.pose, pts, dt, latency, ego.t + latency, follow=follow)
+        rec = PlanRecord(ego.t, ego.pose, pts, limit_acceleration(pts, dt, self.config.max_plan_accel), dt,
+                         latency, ego.t + latency)
         self.plans.append(rec)
         return rec, res.description
 

@@ -32,14 +32,40 @@ def _car_frame_points(payload: bytes) -> np.ndarray | None:
     return pts if len(pts) and np.isfinite(pts).all() else None
 
 
+def _description(payload: bytes) -> str | None:
+    try:
+        text = json.loads(payload)["message"]
+    except (ValueError, KeyError, TypeError):
+        return None
+    return text.strip() if isinstance(text, str) and text.strip() else None
+
+
+def display_channels(reader: EpisodeReader) -> tuple[dict[int, np.ndarray], dict[int, str]]:
+    """One pass over both display channels: the recorded plans by tick index, in the `car` frame of their
+    tick, and the scene descriptions by tick index (each written on the tick it changed; files older than
+    1.5, and drives without a model, have none)."""
+    plans: dict[int, np.ndarray] = {}
+    descriptions: dict[int, str] = {}
+    for _schema, channel, message in reader.raw_messages([PLAN, DESCRIPTION]):
+        if channel.topic == PLAN:
+            pts = _car_frame_points(message.data)
+            if pts is not None:
+                plans[message.sequence] = pts
+        else:
+            text = _description(message.data)
+            if text is not None:
+                descriptions[message.sequence] = text
+    return plans, descriptions
+
+
 def car_frame_plans(reader: EpisodeReader) -> dict[int, np.ndarray]:
-    """The recorded plans by tick index, in the `car` frame of their tick (one pass over that channel)."""
-    out: dict[int, np.ndarray] = {}
-    for _schema, _channel, message in reader.raw_messages(PLAN):
-        pts = _car_frame_points(message.data)
-        if pts is not None:
-            out[message.sequence] = pts
-    return out
+    """The recorded plans by tick index, in the `car` frame of their tick."""
+    return display_channels(reader)[0]
+
+
+def recorded_descriptions(reader: EpisodeReader) -> dict[int, str]:
+    """The scene descriptions by tick index."""
+    return display_channels(reader)[1]
 
 
 def place(ego, pts: np.ndarray) -> np.ndarray | None:
@@ -67,16 +93,3 @@ def recorded_plans(reader: EpisodeReader, every_s: float = 0.0) -> list[Recorded
             next_t = msg.t + every_s
     return out
 
-
-def recorded_descriptions(reader: EpisodeReader) -> dict[int, str]:
-    """The scene descriptions by tick index (each written on the tick it changed; one pass over that
-    channel). Files older than 1.5, and drives without a model, have none."""
-    out: dict[int, str] = {}
-    for _schema, _channel, message in reader.raw_messages(DESCRIPTION):
-        try:
-            text = json.loads(message.data)["message"]
-        except (ValueError, KeyError, TypeError):
-            continue
-        if isinstance(text, str) and text.strip():
-            out[message.sequence] = text.strip()
-    return out
