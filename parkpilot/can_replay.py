@@ -267,10 +267,10 @@ class ReplayPlanner:
     plans, as PolicyDriver does in lockstep (learning/planner.py). Nothing it plans reaches a car: the
     replay reports how many plans it made and their latency."""
 
-    def __init__(self, planner, goal, cameras, params: VehicleParams, planning_hz: float = 10.0):
+    def __init__(self, planner, goal, cameras, params: VehicleParams, planning_hz: float = 10.0, scene=None):
         self.planner, self.goal, self.period = planner, goal, 1.0 / planning_hz
         self.needs_images = bool(planner.run.model.use_cameras)
-        planner.reset(cameras, params)
+        planner.reset(cameras, params, scene=scene)
         self.latencies_s: list[float] = []
         self.errors = 0
         self.last_error: str | None = None
@@ -329,4 +329,11 @@ def replay_planner(path, checkpoint, *, planning_hz: float = 10.0) -> ReplayPlan
         goal = from_dict(Slot, meta.target_slot, source=path, prefix="parkpilot.episode.target_slot")
     except ConfigError as exc:
         raise RecordingError(exc.message, source=path, field=exc.field) from None
-    return ReplayPlanner(planner, goal, cams, _vehicle_params(meta.vehicle), planning_hz)
+    scene = None
+    if planner.run.model.route_points:               # route guidance: the map the drive was made on
+        if not meta.scene_text:
+            raise ConfigError("the recording has no scene and the model follows a route on its map",
+                              source=path, field="--model")
+        from parkpilot.scene import parse_scene
+        scene = parse_scene(meta.scene_text, source=f"{path}: scene_text")
+    return ReplayPlanner(planner, goal, cams, _vehicle_params(meta.vehicle), planning_hz, scene)

@@ -265,12 +265,12 @@ def episode_stack(config: CollectConfig, scene, episode, params: VehicleParams, 
         planner = ExpertPlanPlanner(lambda: ExpertDriver.for_episode(
             scene, episode, params, ExpertConfig(park=config.park, max_replans=ocfg.max_replans)), ocfg,
             seed=episode.seed)
-        policy = PolicyDriver(planner, episode.target, cameras, params, config.policy, name="oracle")
+        policy = PolicyDriver(planner, episode.target, cameras, params, config.policy, name="oracle", scene=scene)
         return EpisodeStack(Ekf(params), policy, Supervisor(params=params), policy=policy)
     if config.driver in ("policy", "dagger"):
         from parkpilot.drivers.policy import PolicyDriver
         policy = PolicyDriver.from_checkpoint(config.policy.checkpoint, episode.target, cameras, params,
-                                              config.policy)
+                                              config.policy, scene=scene)
         if config.driver == "policy":
             return EpisodeStack(Ekf(params), policy, Supervisor(params=params), policy=policy)
         # DAgger: the policy drives (the episode ends as a policy episode does), the expert labels

@@ -351,3 +351,49 @@ def test_a_synthetic_recording_without_a_scene_still_gives_samples(tmp_path):
     fields = ds.fields(0)
     assert fields["location"] is None and fields["target"] == "A03"          # its scene text is no scene
     assert ds.episodes()[0]["label_notes"]
+
+
+# --- route guidance (navigation.py) ------------------------------------------------------------------
+
+def test_route_guidance_is_the_guide_over_the_ekf_poses(dataset, recordings, tmp_path):
+    from parkpilot.navigation import GuideConfig, RouteGuide, guide_track
+    from parkpilot.scene import parse_scene
+    cfg = DatasetConfig(route_points=5, route_spacing_m=2.0)
+    ds = ParkingDataset([recordings[0].parent], cfg, split="all", workers=1, progress=False, images=False)
+    s = ds[4]
+    assert s["route"].shape == (5, 2) and s["route"].dtype == torch.float32 and s["route_info"].shape == (2,)
+    assert "route" not in dataset[4]                                   # none without route_points
+    for e, info in enumerate(ds.episodes()):
+        meta = EpisodeReader(info["path"]).metadata
+        scene = parse_scene(meta.scene_text)
+        idx = ds.clip_indices(e)
+        poses = np.stack([ds[int(i)]["ego_pose"].numpy() for i in idx]).astype(float)
+        guide = RouteGuide.for_slot(scene, scene.slots[info["target_slot"]["id"]], None, GuideConfig(5, 2.0))
+        pts, gi = guide_track(guide, poses)
+        got = np.stack([ds[int(i)]["route"].numpy() for i in idx])
+        np.testing.assert_allclose(got, pts, atol=1e-3)
+        assert np.all(gi[:, 1] == 1.0) and np.all(np.diff(gi[:, 0]) <= 0.5)  # a route all along, followed
+    # the route is an input: it never comes from ground truth
+    stripped = tmp_path / "no_truth"
+    stripped.mkdir()
+    for f in recordings:
+        strip_ground_truth(f, stripped / f.name)
+    blind = ParkingDataset([stripped], cfg, split="all", workers=1, progress=False, images=False)
+    for i in range(0, len(ds), 11):
+        assert torch.equal(ds[i]["route"], blind[i]["route"]) and torch.equal(ds[i]["route_info"],
+                                                                              blind[i]["route_info"])
+
+
+def test_route_guidance_without_a_scene_is_a_one_line_error(tmp_path):
+    path = _synthetic(tmp_path / "synthetic.mcap", ticks=60)
+    with pytest.raises(DatasetError, match="scene") as err:
+        ParkingDataset([path], DatasetConfig(route_points=4), split="all", workers=1, progress=False)
+    assert path.name in str(err.value) and "\n" not in str(err.value)
+
+
+def test_route_points_of_a_bad_value_are_refused_naming_the_field():
+    from parkpilot.errors import ConfigError
+    with pytest.raises(ConfigError, match="route_points"):
+        DatasetConfig(route_points=-1)
+    with pytest.raises(ConfigError, match="route_spacing_m"):
+        DatasetConfig(route_spacing_m=0.0)

@@ -248,3 +248,44 @@ def test_past_dropout_hides_the_past_in_training_only(tokenizer):
         assert not torch.allclose(plan(b), plan(other))
     with pytest.raises(ConfigError, match="past_dropout"):
         tiny(past_dropout=1.5)
+
+
+def _route_batch(b=2, seed=0, points=4):
+    rig = default_rig(W, H)
+    return synthetic_batch(b, np.stack([c.K for c in rig]), np.stack([camera_to_ego(c) for c in rig]), H, W,
+                           seed=seed, route_points=points)
+
+
+def test_the_route_token_starts_at_zero_so_a_warm_start_begins_where_its_checkpoint_was(tokenizer):
+    torch.manual_seed(0)
+    plain = ParkingTransformer(tiny(), tokenizer).eval()
+    routed = ParkingTransformer(tiny(route_points=4), tokenizer).eval()
+    missing, unexpected = routed.load_state_dict(plain.state_dict(), strict=False)
+    assert not unexpected and missing and all(k.startswith("route_token.") for k in missing)
+    b = _route_batch()
+    with torch.no_grad():
+        a, _ = plain(b, None)
+        r, _ = routed(b, None)
+    assert torch.equal(a["trajectory"], r["trajectory"])
+    # trained (non-zero) it reads the route: another route, another plan; and it has gradients
+    with torch.no_grad():
+        for p in routed.route_token.parameters():
+            p.normal_(0.0, 0.2)
+        moved = dict(b, route=b["route"] + torch.tensor([0.0, 6.0]))
+        r1, _ = routed(b, None)
+        r2, _ = routed(moved, None)
+    assert not torch.allclose(r1["trajectory"], r2["trajectory"], atol=1e-4)
+    routed.train()
+    out, _ = routed(b, None)
+    out["trajectory"].square().mean().backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in routed.route_token.parameters())
+
+
+def test_route_points_must_agree_between_model_and_data():
+    from parkpilot.learning.data.dataset import DatasetConfig
+    from parkpilot.learning.run_config import RunConfig
+    with pytest.raises(ConfigError, match="route_points"):
+        RunConfig(model=tiny(route_points=4), data=DatasetConfig(route_points=0))
+    with pytest.raises(ConfigError, match="route_points"):
+        tiny(route_points=-2)
+    RunConfig(model=tiny(route_points=4), data=DatasetConfig(route_points=4))

@@ -14,6 +14,7 @@ import pytest
 from parkpilot.drivers.policy import PolicyConfig, PolicyDriver, corrupt_frames
 from parkpilot.learning.planner import PlanResult
 from parkpilot.types import CameraFrame, EgoState, Gear, SensorBundle, Slot, Trajectory
+from tests.conftest import ROOT
 
 DT = 0.02
 
@@ -31,7 +32,7 @@ class FakePlanner:
         self.memory = []
         self.reset()
 
-    def reset(self, cameras=None, params=None, *, hide_past=None):
+    def reset(self, cameras=None, params=None, *, hide_past=None, scene=None):
         self.resets += 1
         self.memory = []
         self.frames = {}
@@ -258,3 +259,39 @@ def test_a_bad_tangent_span_is_refused():
     for bad in (-1.0, math.nan, True, "1"):
         with pytest.raises(ConfigError, match="tangent_span_m"):
             PolicyConfig(tangent_span_m=bad)
+
+
+def test_a_route_guided_checkpoint_plans_with_the_map_and_refuses_without_it(learning_recordings, default_scene,
+                                                                           tmp_path):
+    """model.route_points > 0 (navigation.py): the planner builds the route from the scene the driver gives
+    it, the same guide the dataset ran over the recordings; without the map, one clear error naming it."""
+    from parkpilot.cli import main
+    from parkpilot.episode import EpisodeConfig, sample_episode
+    from parkpilot.errors import ConfigError
+    from parkpilot.learning.planner import Planner
+    from parkpilot.navigation import GuideConfig, RouteGuide
+    from parkpilot.types import VehicleParams
+    text = (ROOT / "configs" / "tiny.toml").read_text()
+    text = text.replace("[model]\n", "[model]\nroute_points = 4\nuse_cameras = false\n", 1)
+    text = text.replace("[data]\n", "[data]\nroute_points = 4\nroute_spacing_m = 2.5\n", 1)
+    (tmp_path / "route.toml").write_text(text)
+    run = tmp_path / "run"
+    assert main(["train", "--config", str(tmp_path / "route.toml"), "--data", str(learning_recordings[0].parent),
+                 "--out", str(run), "--max-steps", "2", "--quiet"]) == 0
+    p = VehicleParams()
+    ep = sample_episode(default_scene, 3, EpisodeConfig(distance_class="long"), p)
+    ego = EgoState(0.0, ep.start.x, ep.start.y, ep.start.yaw, 0.0)
+    planner = Planner.load(run / "last")
+    planner.reset([], p)
+    with pytest.raises(ConfigError, match="scene") as err:
+        planner.plan(ego, None, ep.target)
+    assert "\n" not in str(err.value)
+    driver = PolicyDriver(planner, ep.target, [], p, PolicyConfig(str(run / "last")), scene=default_scene)
+    planner.observe(ego, None)
+    batch = planner._batch(ego, ep.target)
+    want = RouteGuide.for_slot(default_scene, ep.target, p, GuideConfig(points=4, spacing_m=2.5)).ahead(
+        ego.x, ego.y, ego.yaw)
+    np.testing.assert_allclose(batch["route"][0].numpy(), want.points, atol=1e-4)
+    assert batch["route_info"][0, 1] == 1.0 and batch["route_info"][0, 0] == pytest.approx(want.left_m, abs=1e-3)
+    cmd = driver.act(ego, None)
+    assert driver.stats.planner_errors == 0 and driver.stats.plans == 1 and np.isfinite(cmd.throttle)

@@ -47,7 +47,7 @@ def test_the_shipped_model_plans_one_step(default_scene, folder):
     ep = sample_episode(default_scene, 1_000_000, EpisodeConfig(distance_class="short"), p)
     veh = SimVehicle(default_scene, ep, p, SimVehicleConfig(render_cameras=True))
     planner = Planner.load(folder)
-    planner.reset(veh.cameras, p)
+    planner.reset(veh.cameras, p, scene=default_scene)      # the map: for a model with route guidance
     ekf, ego, bundle = Ekf(p), None, None
     while ego is None or not planner.ready():
         bundle = veh.read()

@@ -212,11 +212,11 @@ class DriveSession:
         from parkpilot.drivers.policy import PolicyConfig, PolicyDriver
         cams = getattr(self.vehicle, "cameras", [])
         if self.policy is not None:
-            self.policy.reset(self.episode.target, cams)    # memory, MPC and plans start over
+            self.policy.reset(self.episode.target, cams, self.scene)    # memory, MPC and plans start over
             return
         cfg = self.options.policy or PolicyConfig(checkpoint=str(self.options.model), threaded=True,
                                                   describe_period_s=1.0, mpc_time_budget_ms=15.0)
-        self.policy = PolicyDriver(self._planner, self.episode.target, cams, self.params, cfg)
+        self.policy = PolicyDriver(self._planner, self.episode.target, cams, self.params, cfg, scene=self.scene)
 
     def request_engage(self) -> None:
         """Tab: ask the supervisor to engage (or disengage) the autonomy on the next tick; it decides, and

@@ -101,7 +101,7 @@ class ExpertPlanPlanner:
         self.make_expert, self.config, self.seed = make_expert, config, seed
         self.reset()
 
-    def reset(self, cameras=None, params=None, *, hide_past: bool | None = None) -> None:
+    def reset(self, cameras=None, params=None, *, hide_past: bool | None = None, scene=None) -> None:
         self.expert = self.make_expert()
         self.labeler = PlanLabeler(self.config.label)
         self.noise = PlanNoise(self.config, self.seed) if self.config.noise_m > 0 else None

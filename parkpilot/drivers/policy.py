@@ -170,7 +170,7 @@ class PolicyDriver:
     role = "autonomy"
 
     def __init__(self, planner, goal: Slot, cameras=None, params: VehicleParams | None = None,
-                 config: PolicyConfig = PolicyConfig(), *, name: str = "policy"):
+                 config: PolicyConfig = PolicyConfig(), *, name: str = "policy", scene=None):
         from parkpilot.control import MpcConfig, MpcController, TrackerConfig
         self.name = name                 # "oracle": the expert's plan in the model's place (oracle.py)
         self.planner = planner
@@ -187,23 +187,27 @@ class PolicyDriver:
         self._wake = threading.Condition(self._lock)
         self._thread: threading.Thread | None = None
         self._stop = False
+        self.scene = scene               # the map: route guidance for a model that reads it (navigation.py)
         self.reset(goal, cameras)
 
     @classmethod
     def from_checkpoint(cls, checkpoint: str | Path, goal: Slot, cameras, params: VehicleParams | None = None,
-                        config: PolicyConfig | None = None) -> "PolicyDriver":
+                        config: PolicyConfig | None = None, *, scene=None) -> "PolicyDriver":
         config = config or PolicyConfig(checkpoint=str(checkpoint))
-        return cls(load_planner(checkpoint, config.device), goal, cameras, params, config)
+        return cls(load_planner(checkpoint, config.device), goal, cameras, params, config, scene=scene)
 
     # --- episode lifecycle ---------------------------------------------------------------------------
-    def reset(self, goal: Slot | None = None, cameras=None) -> None:
+    def reset(self, goal: Slot | None = None, cameras=None, scene=None) -> None:
         """A new episode: the planner's memory, the MPC, the plans and the counters start over."""
         self.close()
         if goal is not None:
             self.goal = goal
         if cameras is not None:
             self.cameras = list(cameras)
-        self.planner.reset(getattr(self, "cameras", None), self.params, hide_past=self.config.hide_past)
+        if scene is not None:
+            self.scene = scene
+        self.planner.reset(getattr(self, "cameras", None), self.params, hide_past=self.config.hide_past,
+                           scene=self.scene)
         self.mpc.reset()
         self.active: PlanRecord | None = None
         self.pending: PlanRecord | None = None

@@ -5,7 +5,8 @@
     result = planner.plan(ego, bundle, goal_slot)          # -> PlanResult(trajectory, description, latency_s)
 
 `plan` takes what a real car has: the EKF estimate, the latest sensor bundle (camera frames, kept from the
-last bundle that had them), the goal slot and the camera calibrations; never ground truth. It builds the
+last bundle that had them), the goal slot, the camera calibrations and, for a model with route guidance,
+the map (navigation.py); never ground truth. It builds the
 model's inputs with the same feature builders as the dataset, so training and driving see the same
 numbers. One forward pass per plan, no text generation; the scene description is generated only when
 asked (`describe=True`, e.g. about once a second for the HUD). The memory takes a new entry every
@@ -24,11 +25,12 @@ import numpy as np
 import torch
 
 from parkpilot.camera_geometry import camera_to_ego
-from parkpilot.errors import CheckpointError
+from parkpilot.errors import CheckpointError, ConfigError
 from parkpilot.learning import checkpoint as ckpt
 from parkpilot.learning.data.features import ego_vector, goal_vector, past_points
 from parkpilot.learning.model.parking_transformer import ParkingTransformer
 from parkpilot.learning.run_config import RunConfig
+from parkpilot.navigation import GuideConfig, RouteGuide
 from parkpilot.types import CameraCalibration, EgoState, SensorBundle, Slot, Trajectory, VehicleParams
 
 CAMERA_PERIOD_S = 0.1            # recordings carry camera frames at 10 Hz: one dataset frame each
@@ -55,6 +57,7 @@ class Planner:
         # True: the model sees no past track (zeros, what model.past_dropout trains it for): it must plan
         # from the cameras, the ego state and the goal instead of extrapolating its own motion
         self.hide_past = False
+        self._scene = None
         self.reset()
 
     @staticmethod
@@ -74,7 +77,10 @@ class Planner:
     # --- per episode ----------------------------------------------------------------------------
 
     def reset(self, cameras: list[CameraCalibration] | None = None, params: VehicleParams | None = None, *,
-              hide_past: bool | None = None) -> None:
+              hide_past: bool | None = None, scene=None) -> None:
+        """`scene`: the map, for a model with route guidance (model.route_points > 0; kept until replaced)."""
+        if scene is not None:
+            self._scene = scene
         if hide_past is not None:
             self.hide_past = hide_past
         if cameras is not None:
@@ -85,6 +91,7 @@ class Planner:
         self._history: deque[tuple[float, float, float, float]] = deque()
         self._frames: dict[str, np.ndarray] = {}
         self._last_push = -np.inf
+        self._guide: RouteGuide | None = None          # built at the first plan, for its goal
 
     # --- every planning step --------------------------------------------------------------------
 
@@ -134,6 +141,10 @@ class Planner:
             "first": torch.tensor([len(self._history) <= 1], device=d),
             "valid": torch.ones(1, device=d),
         }
+        if self.run.model.route_points:
+            route = self._route(ego, goal)
+            batch["route"] = torch.as_tensor(route.points, dtype=torch.float32, device=d)[None]
+            batch["route_info"] = torch.tensor([[route.left_m, float(route.ok)]], dtype=torch.float32, device=d)
         if self.run.model.use_cameras:
             imgs = [cv2.cvtColor(self._frames[c.name], cv2.COLOR_BGR2RGB).transpose(2, 0, 1) for c in self._cams]
             batch["images"] = torch.from_numpy(np.stack(imgs)).to(d)[None]
@@ -142,3 +153,14 @@ class Planner:
             batch["cam2ego"] = torch.as_tensor(np.stack([camera_to_ego(c) for c in self._cams]),
                                                dtype=torch.float32, device=d)[None]
         return batch
+
+    def _route(self, ego: EgoState, goal: Slot):
+        if self._scene is None:
+            raise ConfigError("this model follows a route (model.route_points > 0) and needs the map: "
+                              "give the driver the scene", source=self.source, field="scene")
+        if self._guide is None or self._guide_goal != goal:
+            d = self.run.data
+            self._guide = RouteGuide.for_slot(self._scene, goal, self._params,
+                                              GuideConfig(points=d.route_points, spacing_m=d.route_spacing_m))
+            self._guide_goal = goal
+        return self._guide.ahead(ego.x, ego.y, ego.yaw)

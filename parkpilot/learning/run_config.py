@@ -66,6 +66,12 @@ class RunConfig:
     data: DatasetConfig = field(default_factory=DatasetConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
+    def __post_init__(self):
+        if self.model.route_points != self.data.route_points:
+            raise ConfigError(f"model.route_points = {self.model.route_points} but data.route_points = "
+                              f"{self.data.route_points}: the model reads the route points the data gives",
+                              field="model.route_points")
+
 
 def load_run_config(path: str | Path) -> RunConfig:
     return load_toml(RunConfig, path)

@@ -9,7 +9,7 @@
         for batch in loader:              # B*L samples, stream-major: batch[k].view(B, L, ...)
             ...
 
-Inputs (images, intrinsics, cam2ego, ego, past, ego_pose, goal) come only from the EKF estimate
+Inputs (images, intrinsics, cam2ego, ego, past, ego_pose, goal, route) come only from the EKF estimate
 (/estimation/ego_state), the camera streams and the metadata; /ground_truth/* feeds labels only
 (`target` with label_source="ground_truth", desc/answer, near_parked), never an input.
 
@@ -62,12 +62,13 @@ import numpy as np
 import torch
 
 from parkpilot.camera_geometry import camera_to_ego
-from parkpilot.errors import ConfigError, DatasetError
+from parkpilot.errors import ConfigError, DatasetError, RecordingError, SceneError
 from parkpilot.learning.data import describe
 from parkpilot.learning.data.features import (ego_vector, future_points, goal_vector, image_chw, intrinsics,
                                               past_points, resample_plan)
 from parkpilot.learning.data.index import (EGO_COLUMNS, GEARS, EpisodeIndex, IndexSettings, IndexStats,
                                            index_recordings)
+from parkpilot.navigation import GuideConfig, RouteGuide, guide_track
 from parkpilot.types import CameraCalibration, EgoState, Gear, VehicleParams
 
 LABEL_SOURCES = ("ekf_smoothed", "ground_truth", "expert_plan")
@@ -87,11 +88,20 @@ class DatasetConfig:
     val_fraction: float = 0.25
     split_seed: int = 0
     image_size: tuple[int, int] | None = None   # (H, W) to resize to (intrinsics scaled); None: as recorded
+    # route guidance (navigation.py): 0 = none; else each sample carries the next `route_points` points of
+    # the route to the slot, `route_spacing_m` apart ("route", world frame) and [length left, ok]
+    # ("route_info"), from the guide run over the episode's EKF poses
+    route_points: int = 0
+    route_spacing_m: float = 3.0
 
     def __post_init__(self):
         for name in ("future_step_s", "past_step_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"must be > 0, got {getattr(self, name)}", field=name)
+        if self.route_points < 0:
+            raise ConfigError(f"must be >= 0, got {self.route_points}", field="route_points")
+        if not self.route_spacing_m > 0:
+            raise ConfigError(f"must be > 0, got {self.route_spacing_m}", field="route_spacing_m")
         for name in ("future_count", "past_count"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"must be >= 1, got {getattr(self, name)}", field=name)
@@ -131,6 +141,8 @@ class _Episode:
         self.target_label = entry.info.get("target_label")
         self._blob: np.memmap | None = None
         self._blob_pid = -1
+        self.route: np.ndarray | None = None          # (F, K, 2), (F, 2): DatasetConfig.route_points > 0
+        self.route_info: np.ndarray | None = None
 
     def blob(self) -> np.memmap:
         # opened lazily in each process (DataLoader workers), never pickled
@@ -198,6 +210,40 @@ class _Episode:
         return future_points(times, poses, t_now, pose_now, step, count)
 
 
+def _add_routes(episodes: list["_Episode"], config: GuideConfig) -> None:
+    """Each episode's route guidance (navigation.py) over its frames' EKF poses, as the policy's planner
+    computes it while driving. The map is the scene stored in the recording (parsed once per scene)."""
+    from parkpilot.recording.reader import EpisodeReader
+    from parkpilot.scene import parse_scene
+    scenes: dict[str, object] = {}
+    for ep in episodes:
+        src = ep.info["source"]["path"]
+        sha = ep.info.get("scene_sha256") or src
+        if sha not in scenes:
+            try:
+                with EpisodeReader(src) as reader:
+                    text = reader.metadata.scene_text
+            except (OSError, RecordingError) as exc:
+                raise DatasetError(f"route guidance needs the recording's scene: {exc}", source=src) from exc
+            if not text:
+                raise DatasetError("route guidance needs the recording's scene, and it has none", source=src,
+                                   field="route_points")
+            try:
+                scenes[sha] = parse_scene(text, source=f"{src}: scene_text")
+            except SceneError as exc:
+                raise DatasetError(f"route guidance needs the recording's scene, and it does not load: {exc}",
+                                   source=src, field="route_points") from None
+        scene = scenes[sha]
+        slot_id = int(ep.info["target_slot"]["id"])
+        if not 0 <= slot_id < len(scene.slots):
+            raise DatasetError(f"target slot {slot_id} is not in the recording's scene", source=src,
+                               field="target_slot")
+        r = ep.a["frame_ego"]
+        poses = np.stack([r[:, _COL["x"]], r[:, _COL["y"]], r[:, _COL["yaw"]]], -1)
+        ep.route, ep.route_info = guide_track(RouteGuide.for_slot(scene, scene.slots[slot_id], ep.vehicle, config),
+                                              poses)
+
+
 def _pose_at(times: np.ndarray, poses: np.ndarray, t: float) -> np.ndarray:
     return np.array([np.interp(t, times, poses[:, k]) for k in range(3)])
 
@@ -248,6 +294,8 @@ class ParkingDataset(torch.utils.data.Dataset):
                                    "/ground_truth/vehicle (a real-car recording?); use 'ekf_smoothed'",
                                    source=lacking[0], field="label_source")
         self._episodes = [_Episode(e, config.image_size) for e in kept]
+        if config.route_points:
+            _add_routes(self._episodes, GuideConfig(points=config.route_points, spacing_m=config.route_spacing_m))
         # samples are stacked into batches: every episode needs the same cameras and image sizes
         def cameras(ep: _Episode):
             shapes = tuple(map(tuple, ep.info["image_shapes"]))
@@ -329,6 +377,8 @@ class ParkingDataset(torch.utils.data.Dataset):
                                                  cfg.past_count)),
             "ego_pose": torch.tensor(pose, dtype=torch.float32),
             "goal": torch.from_numpy(ep.goal),
+            **({"route": torch.from_numpy(ep.route[f]), "route_info": torch.from_numpy(ep.route_info[f])}
+               if cfg.route_points else {}),
             "target": torch.from_numpy(ep.future(f, cfg.label_source, cfg.future_step_s, cfg.future_count)),
             "desc": torch.from_numpy(a["desc"][f].astype(np.int64)),
             "answer": describe.format_answer(fields),

@@ -164,6 +164,9 @@ class ModelConfig:
     # stood still). With the past in view a behaviour-cloned planner can extrapolate its own motion and
     # ignore the goal (the "copycat" shortcut): low open-loop error, no goal-seeking in closed loop.
     past_dropout: float = 0.0
+    # route guidance (navigation.py): the next `route_points` points of the route to the slot join the goal
+    # token; 0: none (the model sees the goal slot alone). Must equal data.route_points.
+    route_points: int = 0
     # ablation switches
     use_tca: bool = True
     use_sca: bool = True
@@ -180,6 +183,7 @@ class ModelConfig:
     def __post_init__(self):
         _positive(self, "model", "width", "horizon", "ego_dim", "past_count", "cameras")
         _check(0.0 <= self.dropout < 1.0, "model.dropout", f"expected 0 <= dropout < 1, got {self.dropout}")
+        _check(self.route_points >= 0, "model.route_points", f"must be >= 0, got {self.route_points}")
         _check(0.0 <= self.past_dropout <= 1.0, "model.past_dropout",
                f"expected 0 <= past_dropout <= 1, got {self.past_dropout}")
         _heads_divide(self.width, self.tca_heads, "model.tca_heads")

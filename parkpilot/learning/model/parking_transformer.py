@@ -5,7 +5,7 @@ One call plans one frame per batch element (stream):
     images (B,N,3,H,W) -> Backbone+FPN -> feats (B,N,P,C) -> Linear -> (B,N,P,W)      P = h*w per camera
     grid, intrinsics, cam2ego -> 3D PE (B,N,P,W)
     feats + PE -> VisualAdapter -> visual tokens (B, N*Q, W_llm)
-    ego, past, ego_pose -> ego token (B,W);  goal, ego_pose -> goal token (B,W)
+    ego, past, ego_pose -> ego token (B,W);  goal, ego_pose (+ route points ahead) -> goal token (B,W)
     [prompt][visual][ego][goal][plan] -> Qwen2 -> plan hidden (B,W_llm) -> Linear -> (B,W)
     q0 = MLP([plan hidden, trajectory query + ego token + goal token])                (B,W)
     h = TCA(q0 + PE_now, memory + PE_hist)   ;  memory <- push(q0, ego_pose)
@@ -54,6 +54,15 @@ def ego_features(ego: torch.Tensor, past: torch.Tensor, ego_pose: torch.Tensor, 
                       _yaw(ego_pose[:, 2])], dim=-1)
 
 
+def route_features(route: torch.Tensor, info: torch.Tensor, ego_pose: torch.Tensor) -> torch.Tensor:
+    # route (B,K,2) world points ahead, info (B,2) [length left m, ok] -> (B, 2K + 2)
+    B, K, _ = route.shape
+    poses = torch.cat([route, route.new_zeros(B, K, 1)], dim=-1)
+    rel = relative_pose(poses, ego_pose)[..., :2]                        # in the current ego frame
+    return torch.cat([rel.flatten(1) / GOAL_SCALE, (info[:, :1] / GLOBAL_SCALE).clamp(max=3.0), info[:, 1:2]],
+                     dim=-1)
+
+
 def goal_features(goal: torch.Tensor, ego_pose: torch.Tensor) -> torch.Tensor:
     # goal (B,5) global x, y, yaw, width, length; ego_pose (B,3) -> (B, 10)
     rel = relative_pose(goal[:, None, :3], ego_pose)[:, 0]               # goal in the current ego frame
@@ -100,6 +109,13 @@ class ParkingTransformer(nn.Module):
 
         self.ego_token = mlp([cfg.ego_dim + 2 * cfg.past_count + 4, W, W])
         self.goal_token = mlp([10, W, W])
+        self.route_token = None
+        if cfg.route_points:
+            # joins the goal token; its output layer starts at zero, so a model warm-started from one
+            # without a route begins exactly where that one was
+            self.route_token = mlp([2 * cfg.route_points + 2, W, W])
+            nn.init.zeros_(self.route_token[-1].weight)
+            nn.init.zeros_(self.route_token[-1].bias)
         self.traj_query = nn.Parameter(torch.randn(W) * 0.02)
         self.fuse = mlp([2 * W, W, W])
         self.pose_pe = PosePositionEncoding(W)
@@ -141,6 +157,9 @@ class ParkingTransformer(nn.Module):
             past = past * keep.to(past.dtype)
         ego = self.ego_token(ego_features(batch["ego"].float(), past, ego_pose, self.ego_scale))
         goal = self.goal_token(goal_features(batch["goal"].float(), ego_pose))
+        if self.route_token is not None:
+            goal = goal + self.route_token(route_features(batch["route"].float(), batch["route_info"].float(),
+                                                          ego_pose))
         return ego, goal                                                   # (B,W) each
 
     def _llm_context(self, visual, ego, goal) -> torch.Tensor:

@@ -9,8 +9,9 @@ import torch
 
 def synthetic_batch(batch: int, intrinsics: np.ndarray, cam2ego: np.ndarray, height: int, width: int, *,
                     seed: int = 0, horizon: int = 30, past_count: int = 10, ego_dim: int = 9,
-                    device=None) -> dict:
-    """intrinsics (N, 3, 3), cam2ego (N, 4, 4) for images of height x width."""
+                    route_points: int = 0, device=None) -> dict:
+    """intrinsics (N, 3, 3), cam2ego (N, 4, 4) for images of height x width; route_points > 0 adds the
+    route guidance keys (a route straight ahead of each car)."""
     g = torch.Generator().manual_seed(seed)
     n = len(intrinsics)
     K = torch.as_tensor(np.asarray(intrinsics), dtype=torch.float32)
@@ -34,6 +35,12 @@ def synthetic_batch(batch: int, intrinsics: np.ndarray, cam2ego: np.ndarray, hei
         "valid": torch.ones(batch),
         "first": torch.zeros(batch, dtype=torch.bool),
     }
+    if route_points:
+        pose = out["ego_pose"]
+        ahead = torch.arange(1, route_points + 1, dtype=torch.float32)[None] * 3.0          # (1, K)
+        out["route"] = torch.stack([pose[:, :1] + ahead * torch.cos(pose[:, 2:3]),
+                                    pose[:, 1:2] + ahead * torch.sin(pose[:, 2:3])], dim=-1)
+        out["route_info"] = torch.cat([torch.rand(batch, 1, generator=g) * 200.0, torch.ones(batch, 1)], dim=1)
     if device is not None:
         out = {k: v.to(device) for k, v in out.items()}
     return out
