@@ -7,8 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from parkpilot.control import (MpcConfig, MpcController, TrackerConfig, detect_cusps, drop_short_moves,
-                               limit_acceleration)
+from parkpilot.control import MpcConfig, MpcController, TrackerConfig, detect_cusps, limit_acceleration
 from parkpilot.types import EgoState, Gear, Trajectory
 
 DT = 0.2
@@ -111,62 +110,3 @@ def test_presteering_gives_way_when_every_plan_wants_another_angle(limit, sets_o
     assert ("presteer" not in kinds[-40:]) is sets_off
     if sets_off:
         assert kinds.index("solved") * 0.02 == pytest.approx(2.0, abs=0.05)
-
-
-# --- moves too short to be meant (drop_short_moves) -----------------------------------------------------
-
-def _path_cusps(pts):
-    return detect_cusps(np.vstack([[0, 0], pts]))
-
-
-def test_a_plan_that_begins_a_few_centimetres_backwards_sets_off_forwards():
-    """The long-range eval's plan that held the car engaged at its start for 150 s, the gear flipping D/R:
-    9 cm back and across, then 10 m forward."""
-    x = [0.03, -0.03, -0.09, -0.08, 0.04, 0.15, 0.36, 0.56, 0.72, 0.98, 1.23, 1.57, 1.94, 2.31, 2.69, 3.14, 3.59,
-         4.11, 4.63, 5.1, 5.57, 6.07, 6.65, 7.23, 7.9, 8.64, 9.23, 9.7, 10.16, 10.51]
-    y = [-0.04, 0.01, 0.06, 0.08, 0.15, 0.22, 0.18, 0.13, 0.1, 0.11, 0.13, 0.2, 0.2, 0.21, 0.13, 0.1, 0.07, 0.09,
-         0.16, 0.32, 0.47, 0.68, 0.9, 1.12, 1.35, 1.61, 1.86, 2.08, 2.3, 2.49]
-    pts = np.stack([x, y], axis=1)
-    assert len(_path_cusps(pts)) >= 1
-    out = drop_short_moves(pts, 0.3)
-    assert len(_path_cusps(out)) == 0 and np.all(np.diff(np.vstack([[0, 0], out])[:, 0]) > 0)
-    assert np.array_equal(out[6:], pts[6:])                    # beyond 0.3 m from the car: as predicted
-    mpc = MpcController(config=MpcConfig(time_budget_ms=math.inf))
-    cmd = mpc.step(_ego(0.0, 0.0), Trajectory(out, DT, 0.0))
-    assert cmd.gear == Gear.D
-
-
-@settings(max_examples=60, deadline=None)
-@given(v0=st.floats(0.0, 3.0), accel=st.floats(-1.5, 1.5), curvature=st.floats(-0.2, 0.2),
-       reverse=st.booleans(), back_m=st.floats(0.4, 3.0))
-def test_real_moves_are_kept(v0, accel, curvature, reverse, back_m):
-    """A drivable trajectory, and one with a genuine cusp after a move of 0.4 m or more (the expert's
-    shortest): no cusp is lost, and nothing beyond 0.3 m of the car moves."""
-    pts = _smooth_trajectory(v0, accel, curvature) * (-1 if reverse else 1)
-    out = drop_short_moves(pts, 0.3)
-    far = np.hypot(*pts.T) >= 0.3
-    assert np.allclose(out[far], pts[far]) and len(_path_cusps(out)) == len(_path_cusps(pts))
-    s = np.linspace(0.0, back_m, 12)[1:]
-    cusp = np.vstack([np.stack([s, 0 * s], 1), np.stack([back_m - s, 0.05 * s], 1)])
-    assert len(_path_cusps(drop_short_moves(cusp, 0.3))) == 1
-
-
-@settings(max_examples=80, deadline=None)
-@given(st.integers(0, 2 ** 31 - 1), st.floats(0.01, 0.12))
-def test_jitter_at_a_standstill_leaves_no_cusp_and_the_loop_ends(seed, noise):
-    """A plan that stands (the car waiting) or creeps, with centimetres of jitter: no move shorter than
-    0.3 m is left, so no cusp between moves shorter than that; the result is finite and the same shape."""
-    rng = np.random.default_rng(seed)
-    pts = rng.uniform(-noise, noise, (30, 2)) + np.linspace(0.0, 0.1, 30)[:, None] * [1, 0]
-    out = drop_short_moves(pts, 0.3)
-    assert out.shape == pts.shape and np.isfinite(out).all()
-    p = np.vstack([[0, 0], out])
-    bounds = [0, *_path_cusps(out), len(p) - 1]
-    lengths = np.concatenate([[0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))])
-    assert all(lengths[b] - lengths[a] >= 0.3 - 1e-9 for a, b in zip(bounds[:-1], bounds[1:])
-               if len(bounds) > 2)
-
-
-def test_zero_min_move_follows_as_predicted():
-    pts = np.array([[0.05, 0.0], [-0.1, 0.4], [1.0, -0.3]])
-    assert np.array_equal(drop_short_moves(pts, 0.0), pts)

@@ -13,12 +13,12 @@ from parkpilot.control.cusps import detect_cusps, segment_directions, split_at_c
 from parkpilot.control.follower import Directive, TrackerConfig
 from parkpilot.control.longitudinal import LongitudinalConfig, LongitudinalMap, PedalTable, build_pedal_table
 from parkpilot.control.mpc import MpcConfig, MpcController, MpcSolver, MpcWeights
-from parkpilot.control.plan_filter import drop_short_moves, limit_acceleration
+from parkpilot.control.plan_filter import limit_acceleration
 from parkpilot.control.reference import SpeedLimits
 from parkpilot.control.tracker import PathTracker
 
 __all__ = [
     "DecimatedTracker", "Directive", "LongitudinalConfig", "LongitudinalMap", "MpcConfig", "MpcController", "MpcSolver",
     "MpcWeights", "PathTracker", "PedalTable", "SpeedLimits", "TrackerConfig", "build_pedal_table",
-    "detect_cusps", "drop_short_moves", "limit_acceleration", "segment_directions", "split_at_cusps",
+    "detect_cusps", "limit_acceleration", "segment_directions", "split_at_cusps",
 ]

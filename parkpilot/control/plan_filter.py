@@ -13,23 +13,10 @@ until none needs more than `max_accel`: jumps go, a genuine cusp stays (the car 
 points bunch up and their second differences are small). The car's position at t0 (the origin) anchors
 the first point; the last point, where the car is to stop, has no neighbour after it and is kept as
 predicted.
-
-`drop_short_moves` removes moves too short to be meant: a piece of the trajectory between cusps (or from
-the car to the first cusp) shorter than `min_move_m` (the policy: 0.3 m; the expert's shortest move is
-0.4 m, a multi-point turn's) is jitter around a standstill, and taken literally it is a stop, a shift and
-a pre-steer for a few centimetres. A plan that began 9 cm backwards before going 10 m forwards kept a car
-engaged at its start for the whole 150 s of a long-range episode, the gear flipping between D and R as
-successive plans began one way or the other. At the start, the points within `min_move_m` of the car
-are put on the straight line, evenly in time, from the car to the first point beyond (the way the plan
-sets off is where it gets to, not which way its first centimetres turn); later, a short move's points go
-on the line from where it began to the first point after it (the car goes on the way it was going), and a
-short last move becomes a stop where it began.
 """
 from __future__ import annotations
 
 import numpy as np
-
-from parkpilot.control.cusps import detect_cusps
 
 DEFAULT_MAX_ACCEL = 4.0        # m/s^2: over twice the most the expert's plans ask for (1.8 m/s^2, 0.2 s steps)
 
@@ -59,37 +46,4 @@ def limit_acceleration(points: np.ndarray, dt: float, max_accel: float = DEFAULT
     return p[1:]
 
 
-def drop_short_moves(points: np.ndarray, min_move_m: float) -> np.ndarray:
-    """`points` (N, 2), ego frame at t0 (the car at the origin). Returns a copy without moves shorter than
-    `min_move_m` (module docstring); `min_move_m` <= 0 returns them as they are. Each pass removes one
-    move and so one cusp at least: the loop ends within N passes."""
-    pts = np.array(points, dtype=float).reshape(-1, 2)
-    if min_move_m <= 0 or len(pts) < 2:
-        return pts
-    p = np.vstack([[0.0, 0.0], pts])           # the car at t0 begins the first move
-    # The start: the points within min_move_m of the car say nothing of the way it sets off (which way
-    # round a few centimetres of jitter turn decides nothing); the first point beyond does.
-    far = np.flatnonzero(np.hypot(*p.T) >= min_move_m)
-    if len(far) and far[0] > 1:
-        j = int(far[0])
-        p[1:j] = (np.arange(1, j)[:, None] / j) * p[j]
-    for _ in range(len(p)):
-        cusps = detect_cusps(p)
-        if not len(cusps):
-            break
-        bounds = [0, *[int(c) for c in cusps], len(p) - 1]
-        cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))])
-        short = next(((a, b) for a, b in zip(bounds[:-1], bounds[1:]) if cum[b] - cum[a] < min_move_m), None)
-        if short is None:
-            break
-        a, b = short
-        if b == len(p) - 1:                    # the last move: stop where it began
-            p[a + 1:] = p[a]
-            continue
-        end = b + 1                            # the first point after the move
-        k = np.arange(1, end - a)[:, None] / (end - a)
-        p[a + 1:end] = p[a] + k * (p[end] - p[a])
-    return p[1:]
-
-
-__all__ = ["limit_acceleration", "drop_short_moves", "DEFAULT_MAX_ACCEL"]
+__all__ = ["limit_acceleration", "DEFAULT_MAX_ACCEL"]

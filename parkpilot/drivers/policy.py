@@ -76,9 +76,6 @@ class PolicyConfig:
     # Pre-steering at standstill gives way to tracking after this long (TrackerConfig.presteer_max_s):
     # lock to lock takes 1.75 s at the simulator's wheel rate.
     presteer_max_s: float = 2.0
-    # Moves shorter than this (between cusps, or from the car) are jitter around a standstill, not a stop,
-    # a shift and a pre-steer each (plan_filter.drop_short_moves; 0: kept). The expert's shortest is 0.4 m.
-    min_plan_move_m: float = 0.3
 
     def __post_init__(self):
         if not (isinstance(self.planning_hz, (int, float)) and math.isfinite(self.planning_hz)
@@ -94,7 +91,7 @@ class PolicyConfig:
                               source="PolicyConfig", field="corrupt")
         if not self.describe_period_s >= 0:
             raise ConfigError("must be >= 0", source="PolicyConfig", field="describe_period_s")
-        for name in ("tangent_span_m", "max_plan_accel", "presteer_max_s", "min_plan_move_m"):
+        for name in ("tangent_span_m", "max_plan_accel", "presteer_max_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"must be a finite number >= 0, got {v!r}", source="PolicyConfig",
@@ -323,11 +320,10 @@ class PolicyDriver:
             return None, None
         self.stats.plans += 1
         self.stats.latencies_s.append(latency)
-        from parkpilot.control.plan_filter import drop_short_moves, limit_acceleration
+        from parkpilot.control.plan_filter import limit_acceleration
         dt = float(res.trajectory.dt)
-        followed = drop_short_moves(limit_acceleration(pts, dt, self.config.max_plan_accel),
-                                    self.config.min_plan_move_m)
-        rec = PlanRecord(ego.t, ego.pose, pts, followed, dt, latency, ego.t + latency)
+        rec = PlanRecord(ego.t, ego.pose, pts, limit_acceleration(pts, dt, self.config.max_plan_accel), dt,
+                         latency, ego.t + latency)
         self.plans.append(rec)
         return rec, res.description
 
