@@ -329,11 +329,6 @@ def replay_planner(path, checkpoint, *, planning_hz: float = 10.0) -> ReplayPlan
         goal = from_dict(Slot, meta.target_slot, source=path, prefix="parkpilot.episode.target_slot")
     except ConfigError as exc:
         raise RecordingError(exc.message, source=path, field=exc.field) from None
-    scene = None
-    if planner.run.model.route_points:               # route guidance: the map the drive was made on
-        if not meta.scene_text:
-            raise ConfigError("the recording has no scene and the model follows a route on its map",
-                              source=path, field="--model")
-        from parkpilot.scene import parse_scene
-        scene = parse_scene(meta.scene_text, source=f"{path}: scene_text")
+    # route guidance: the map the drive was made on
+    scene = meta.scene(path) if planner.run.model.route_points else None
     return ReplayPlanner(planner, goal, cams, _vehicle_params(meta.vehicle), planning_hz, scene)

@@ -92,6 +92,7 @@ class Planner:
         self._frames: dict[str, np.ndarray] = {}
         self._last_push = -np.inf
         self._guide: RouteGuide | None = None          # built at the first plan, for its goal
+        self._guide_goal: Slot | None = None
 
     # --- every planning step --------------------------------------------------------------------
 

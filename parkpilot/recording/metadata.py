@@ -123,6 +123,19 @@ class EpisodeMetadata:
         validate_episode(meta, source=source)
         return meta
 
+    def scene(self, source: str | None = None):
+        """The scene the recording was made on, parsed from its stored text (the map a route is planned
+        on); a one-line RecordingError when it holds none or the text does not load."""
+        from parkpilot.errors import SceneError
+        from parkpilot.scene import parse_scene
+        if not self.scene_text:
+            raise RecordingError("the recording holds no scene", source=source, field=f"{EPISODE_RECORD}.scene_text")
+        try:
+            return parse_scene(self.scene_text, source=f"{source}: scene_text")
+        except SceneError as exc:
+            raise RecordingError(f"its scene does not load: {exc}", source=source,
+                                 field=f"{EPISODE_RECORD}.scene_text") from None
+
 
 def outcome_record(outcome: dict | None, *, end_time: str, ticks: int, duration_s: float) -> dict[str, str]:
     return with_checksum({"outcome": dumps(outcome if outcome is not None else {}), "end_time": end_time,

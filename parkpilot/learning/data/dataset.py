@@ -62,7 +62,7 @@ import numpy as np
 import torch
 
 from parkpilot.camera_geometry import camera_to_ego
-from parkpilot.errors import ConfigError, DatasetError, RecordingError, SceneError
+from parkpilot.errors import ConfigError, DatasetError, RecordingError
 from parkpilot.learning.data import describe
 from parkpilot.learning.data.features import (ego_vector, future_points, goal_vector, image_chw, intrinsics,
                                               past_points, resample_plan)
@@ -214,7 +214,6 @@ def _add_routes(episodes: list["_Episode"], config: GuideConfig) -> None:
     """Each episode's route guidance (navigation.py) over its frames' EKF poses, as the policy's planner
     computes it while driving. The map is the scene stored in the recording (parsed once per scene)."""
     from parkpilot.recording.reader import EpisodeReader
-    from parkpilot.scene import parse_scene
     scenes: dict[str, object] = {}
     for ep in episodes:
         src = ep.info["source"]["path"]
@@ -222,17 +221,12 @@ def _add_routes(episodes: list["_Episode"], config: GuideConfig) -> None:
         if sha not in scenes:
             try:
                 with EpisodeReader(src) as reader:
-                    text = reader.metadata.scene_text
-            except (OSError, RecordingError) as exc:
-                raise DatasetError(f"route guidance needs the recording's scene: {exc}", source=src) from exc
-            if not text:
-                raise DatasetError("route guidance needs the recording's scene, and it has none", source=src,
-                                   field="route_points")
-            try:
-                scenes[sha] = parse_scene(text, source=f"{src}: scene_text")
-            except SceneError as exc:
-                raise DatasetError(f"route guidance needs the recording's scene, and it does not load: {exc}",
-                                   source=src, field="route_points") from None
+                    scenes[sha] = reader.metadata.scene(src)
+            except RecordingError as exc:
+                raise DatasetError(f"route guidance needs the recording's scene: {exc.message}", source=src,
+                                   field="route_points") from None
+            except OSError as exc:
+                raise DatasetError(f"route guidance needs the recording's scene: {exc}", source=src) from None
         scene = scenes[sha]
         slot_id = int(ep.info["target_slot"]["id"])
         if not 0 <= slot_id < len(scene.slots):
