@@ -133,7 +133,7 @@ class EpisodeMetadata:
         try:
             return parse_scene(self.scene_text, source=f"{source}: scene_text")
         except SceneError as exc:
-            raise RecordingError(f"its scene does not load: {exc}", source=source,
+            raise RecordingError(f"its scene does not load: {exc.message}", source=source,
                                  field=f"{EPISODE_RECORD}.scene_text") from None
 
 
