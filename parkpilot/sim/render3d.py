@@ -3,15 +3,18 @@ buffer. Fast enough (a few ms for all four 160x120 views on one core, see benchm
 run at the cameras' 10 Hz inside headless data generation, and exact enough that what it draws lands where
 `project_points` says.
 
-Per frame and camera: move the frustum planes (near, far, image sides) into the world and cull whole
-faces whose corners all lie outside one of them, plus backfaces, in a few whole-array operations; move
-only the surviving faces into the camera frame; clip the few that reach behind the camera or far past
-the image (a guard band) in 3D, so no point behind the camera is ever projected and fixed-point pixel
-coordinates stay small; paint the ground layer in order, then solids far to near. The world's geometry
-and each camera's sky/horizon background are built once per episode.
+Per frame, for all cameras together: move each camera's frustum planes (near, far, image sides) into
+the world and cull whole faces whose corners all lie outside one of them, plus backfaces, in a few
+whole-array operations; move only the surviving faces into each camera's frame; clip the few that reach
+behind the camera or far past the image (a guard band) in 3D, so no point behind the camera is ever
+projected and fixed-point pixel coordinates stay small. Then per camera paint the ground layer in order,
+then solids far to near. Most of a frame's time is the cv2 calls themselves (about 1 us each plus the
+anti-aliased edges), so the Python around them is kept to a bare loop over prepared lists. The world's
+geometry and each camera's sky/horizon background are built once per episode.
 """
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -62,6 +65,7 @@ class _Camera:
     guard: tuple                         # guard band as |x - a z| <= b z, |y - c z| <= e z: (a, b, c, e)
     fscale: np.ndarray                   # (2,) fx, fy in fixed point
     cscale: np.ndarray                   # (2,) cx, cy in fixed point (+0.5: floor then rounds)
+    proj: tuple                          # fx, fy, cx, cy in fixed point as floats, for clipped faces
 
 
 class SurroundRenderer:
@@ -79,9 +83,13 @@ class SurroundRenderer:
         self.appearance = Appearance.sample(rng) if config.appearance_variation else Appearance()
         self.mesh: Mesh = build_mesh(scene, obstacles, self.appearance, rng, config.mesh)
         m = self.mesh
-        self._q = m.quads.reshape(3, -1)
-        self._colors = m.colors
+        # cv2 parses a float colour a little faster than an int one; the painted value is the same.
+        self._colors = [tuple(float(v) for v in col) for col in m.colors]
         self._cams = [self._make_camera(cal) for cal in self.rig]
+        self._q = m.quads.reshape(3, -1)
+        self._side = np.empty((6 * len(self._cams), self._q.shape[1]))   # per frame: corners vs cull planes
+        # Per camera: guard band (a, b, c, e), fx, fy, cx, cy in fixed point; (8, cameras).
+        self._cam_consts = np.array([(*cam.guard, *cam.fscale, *cam.cscale) for cam in self._cams]).T
         self._line = cv2.LINE_AA if config.antialias else cv2.LINE_8
 
     # --- setup --------------------------------------------------------------------------------------
@@ -108,7 +116,8 @@ class SurroundRenderer:
         return _Camera(cal, camera_rotation(cal), np.array([cal.x, cal.y, cal.z]),
                        np.ascontiguousarray(cull_a[:, :3].T), cull_a[:, 3].copy(), clip,
                        self._background(cal), guard, np.array([cal.fx, cal.fy]) * _SCALE,
-                       np.array([cal.cx, cal.cy]) * _SCALE + 0.5)
+                       np.array([cal.cx, cal.cy]) * _SCALE + 0.5,
+                       (cal.fx * _SCALE, cal.fy * _SCALE, cal.cx * _SCALE, cal.cy * _SCALE))
 
     def _background(self, cal: CameraCalibration) -> np.ndarray:
         """Sky gradient above the horizon, hazy verge below. The car stays level, so this depends only on
@@ -126,77 +135,99 @@ class SurroundRenderer:
 
     # --- per frame ----------------------------------------------------------------------------------
     def render(self, pose_rear_axle: Pose2) -> dict[str, np.ndarray]:
-        """All views at this rear-axle pose (world frame): name -> (H, W, 3) uint8 BGR."""
+        """All views at this rear-axle pose (world frame): name -> (H, W, 3) uint8 BGR.
+
+        The per-face array work runs once for all cameras (one set of numpy calls over every camera's
+        faces: the arrays are small, so call overhead, not arithmetic, is what costs); only the painter's
+        sort and the cv2 calls are per camera."""
+        cams, m, near = self._cams, self.mesh, self.config.near
+        n_cam, F = len(cams), m.n_faces
+        if not cams:
+            return {}
         c, s = math.cos(pose_rear_axle.yaw), math.sin(pose_rear_axle.yaw)
         rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         ego = np.array([pose_rear_axle.x, pose_rear_axle.y, 0.0])
-        return {cam.cal.name: self._render_camera(cam, rz @ cam.rot, ego + rz @ cam.pos) for cam in self._cams}
-
-    def _render_camera(self, cam: _Camera, r_wc: np.ndarray, t_wc: np.ndarray) -> np.ndarray:
-        m, cal, near = self.mesh, cam.cal, self.config.near
-        q = self._q                                            # (3, 4F) world corners
+        r_wc = [rz @ cam.rot for cam in cams]
+        t_wc = [ego + rz @ cam.pos for cam in cams]
         # Frustum culling in the world frame: planes moved by the camera pose instead of moving every
         # vertex; a face is culled when all its corners lie outside one plane.
-        nw = cam.cull_n.T @ r_wc.T                             # (6, 3)
-        dw = cam.cull_d - nw @ t_wc
-        out = ((nw @ q) < -dw[:, None]).reshape(6, 4, -1)
-        culled = (out[:, 0] & out[:, 1] & out[:, 2] & out[:, 3]).any(axis=0)
+        side = self._side
+        dw = np.empty(6 * n_cam)
+        for i, cam in enumerate(cams):
+            nw = cam.cull_n.T @ r_wc[i].T                      # (6, 3)
+            dw[6 * i:6 * i + 6] = cam.cull_d - nw @ t_wc[i]
+            np.matmul(nw, self._q, out=side[6 * i:6 * i + 6])
+        out = (side < -dw[:, None]).reshape(n_cam, 6, 4, F)
+        culled = (out[:, :, 0] & out[:, :, 1] & out[:, :, 2] & out[:, :, 3]).any(axis=1)
         # Backface: the normal must point towards the camera (walls carry one face per side).
-        nrm, cen = m.normal, m.centroid
-        facing = (nrm[0] * (cen[0] - t_wc[0]) + nrm[1] * (cen[1] - t_wc[1])
-                  + nrm[2] * (cen[2] - t_wc[2])) < 0.0
+        t = np.array(t_wc).T[:, :, None]                       # (3, cameras, 1)
+        nrm, cen = m.normal[:, None, :], m.centroid[:, None, :]
+        facing = (nrm[0] * (cen[0] - t[0]) + nrm[1] * (cen[1] - t[1]) + nrm[2] * (cen[2] - t[2])) < 0.0
         vis = ~culled & facing
-        flat = np.flatnonzero(vis & ~m.solid)                  # build order = ground layer order
-        solid = np.flatnonzero(vis & m.solid)
-        if len(solid):
-            obj = m.obj[solid]
-            d = np.hypot(m.obj_center[obj, 0] - t_wc[0], m.obj_center[obj, 1] - t_wc[1])
-            above = t_wc[2] > m.obj_split[obj]
-            # Camera above the belt line: body, then parts on its sides, then cabin on top. Below it the
-            # body's sides hide the cabin's lower edge, so the cabin goes first.
-            rank = np.where(above, m.tier[solid], (m.tier[solid] + 1) % 3)
-            solid = solid[np.lexsort((rank, -d))]
-        order = np.concatenate([flat, solid])
-        k = len(order)
-        img = cam.background.copy()
-        if k == 0:
-            return img
+        flat_vis, solid_vis = vis & ~m.solid, vis & m.solid
 
-        # Camera frame for the visible faces only: (3, 4, k).
-        rt = r_wc.T
-        pc = (rt @ m.quads[:, :, order].reshape(3, -1) - (rt @ t_wc)[:, None]).reshape(3, 4, k)
+        orders, pcs = [], []
+        for i in range(n_cam):
+            flat = np.flatnonzero(flat_vis[i])                 # build order = ground layer order
+            solid = np.flatnonzero(solid_vis[i])
+            if len(solid):
+                obj = m.obj[solid]
+                tx, ty, tz = t_wc[i]
+                d = np.hypot(m.obj_center[obj, 0] - tx, m.obj_center[obj, 1] - ty)
+                above = tz > m.obj_split[obj]
+                # Camera above the belt line: body, then parts on its sides, then cabin on top. Below it
+                # the body's sides hide the cabin's lower edge, so the cabin goes first.
+                rank = np.where(above, m.tier[solid], (m.tier[solid] + 1) % 3)
+                solid = solid[np.lexsort((rank, -d))]
+            order = np.concatenate([flat, solid])
+            # Camera frame for the visible faces only: (3, 4, k).
+            rt = r_wc[i].T
+            pcs.append((rt @ m.quads[:, :, order].reshape(3, -1) - (rt @ t_wc[i])[:, None]).reshape(3, 4, -1))
+            orders.append(order)
+        counts = [len(o) for o in orders]
+        pc = np.concatenate(pcs, axis=2)                       # (3, 4, all cameras' faces)
+        # Per-face copies of each camera's constants, so that one set of operations serves all cameras.
+        gx, gw, gy, gh, fsx, fsy, csx, csy = np.repeat(self._cam_consts, counts, axis=1)
         x, y, z = pc[0], pc[1], pc[2]
-        gx, gw, gy, gh = cam.guard
         bad = (z < near) | (np.abs(x - gx * z) > gw * z) | (np.abs(y - gy * z) > gh * z)
-        needs_clip = (bad[0] | bad[1] | bad[2] | bad[3]).tolist()
-        # Fixed-point pixels; only faces without `needs_clip` use them, the clamp merely keeps the unused
+        # Fixed-point pixels; faces that need clipping get theirs below, the clamp merely keeps the unused
         # values of corners behind the camera inside int32.
         inv = 1.0 / np.maximum(z, near)
-        uv = np.empty((k, 4, 2), dtype=np.int32)               # per face a contiguous (4, 2) for cv2
-        uv[:, :, 0] = np.floor(np.clip(x * inv * cam.fscale[0] + cam.cscale[0], -1e9, 1e9)).T
-        uv[:, :, 1] = np.floor(np.clip(y * inv * cam.fscale[1] + cam.cscale[1], -1e9, 1e9)).T
+        uv = np.empty((pc.shape[2], 4, 2), dtype=np.int32)     # per face a contiguous (4, 2) for cv2
+        uv[:, :, 0] = np.floor(np.clip(x * inv * fsx + csx, -1e9, 1e9)).T
+        uv[:, :, 1] = np.floor(np.clip(y * inv * fsy + csy, -1e9, 1e9)).T
+        # (points, colour) per face in paint order; list items rather than array views are what cv2 takes
+        # fastest, and the loop below is the per-face cost.
+        pts = list(uv)
+        cols = list(map(self._colors.__getitem__, np.concatenate(orders).tolist()))
+        starts = np.cumsum([0] + counts).tolist()
+        dropped = False
+        for j in np.flatnonzero(bad[0] | bad[1] | bad[2] | bad[3]).tolist():
+            cam = cams[bisect.bisect_right(starts, j) - 1]
+            pts[j] = self._clip_project(pc[:, :, j].T.tolist(), cam)
+            dropped |= pts[j] is None
 
-        fill, line, colors = cv2.fillConvexPoly, self._line, self._colors
-        for i, (f, clip) in enumerate(zip(order.tolist(), needs_clip)):
-            if clip:
-                pts = self._clip_project(pc[:, :, i].T, cam)
-                if pts is None:
-                    continue
-                fill(img, pts, colors[f], line, _SHIFT)
-            else:
-                fill(img, uv[i], colors[f], line, _SHIFT)
-        return img
+        fill, line = cv2.fillConvexPoly, self._line
+        views = {}
+        for i, cam in enumerate(cams):
+            img = cam.background.copy()
+            calls = zip(pts[starts[i]:starts[i + 1]], cols[starts[i]:starts[i + 1]])
+            if dropped:
+                calls = [(p, col) for p, col in calls if p is not None]
+            for p, col in calls:
+                fill(img, p, col, line, _SHIFT)
+            views[cam.cal.name] = img
+        return views
 
-    def _clip_project(self, poly_cam: np.ndarray, cam: _Camera) -> np.ndarray | None:
-        poly = clip_polygon(poly_cam.tolist(), cam.clip_planes)
+    def _clip_project(self, poly_cam: list, cam: _Camera) -> np.ndarray | None:
+        poly = clip_polygon(poly_cam, cam.clip_planes)
         if len(poly) < 3:
             return None
-        cal = cam.cal
-        p = np.asarray(poly)
-        uv = np.empty((len(p), 2), dtype=np.int32)
-        uv[:, 0] = np.rint((cal.fx * _SCALE) * p[:, 0] / p[:, 2] + cal.cx * _SCALE)
-        uv[:, 1] = np.rint((cal.fy * _SCALE) * p[:, 1] / p[:, 2] + cal.cy * _SCALE)
-        return uv
+        # Plain floats: a handful of vertices, where numpy's per-call overhead would dominate; round()
+        # rounds half to even like np.rint.
+        fx, fy, cx, cy = cam.proj
+        return np.array([(round(fx * p[0] / p[2] + cx), round(fy * p[1] / p[2] + cy)) for p in poly],
+                        dtype=np.int32)
 
 
 def clip_polygon(poly: list, planes: list) -> list:

@@ -417,7 +417,7 @@ def _split_quads(p: np.ndarray, normal) -> list[np.ndarray]:
     if n == 3:
         return [np.vstack([p, p[2:]])]
     axis = int(np.argmax(np.abs(normal)))
-    p2 = np.delete(p, axis, axis=1)                        # drop the dominant axis: a faithful 2D view
+    p2 = p[:, [k for k in range(3) if k != axis]]          # drop the dominant axis: a faithful 2D view
     if _convex(p2):
         if n == 4:
             return [p]
@@ -437,9 +437,11 @@ def _split_quads(p: np.ndarray, normal) -> list[np.ndarray]:
 
 
 def _convex(p2: np.ndarray) -> bool:
-    d = np.roll(p2, -1, axis=0) - p2
-    cross = d[:, 0] * np.roll(d[:, 1], -1) - d[:, 1] * np.roll(d[:, 0], -1)
-    return bool(np.all(cross >= -1e-9) or np.all(cross <= 1e-9))
+    # Plain floats: a mesh has thousands of these few-corner faces, and numpy's per-call cost dominates.
+    pts = p2.tolist()
+    d = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(pts, pts[1:] + pts[:1])]
+    cross = [u[0] * v[1] - u[1] * v[0] for u, v in zip(d, d[1:] + d[:1])]
+    return all(c >= -1e-9 for c in cross) or all(c <= 1e-9 for c in cross)
 
 
 def _newell(p: np.ndarray) -> np.ndarray:
