@@ -17,6 +17,7 @@ from typing import Any, Callable
 
 import cv2
 import numpy as np
+import orjson
 
 from parkpilot.recording.records import CompressedFrame, KeyEvent, TickStamp
 from parkpilot.types import (CameraFrame, CanFrame, Command, EgoState, ExpertPlan, Gear, GearSample, GnssSample,
@@ -85,7 +86,7 @@ def _nums(values) -> list[float | None]:
     """`[_num(v) for v in values]` for an array, without a Python call per element (the same floats)."""
     a = np.asarray(values, float).ravel()
     out = a.tolist()
-    if not np.isfinite(a).all():
+    if np.count_nonzero(np.isfinite(a)) < a.size:
         out = [v if math.isfinite(v) else None for v in out]
     return out
 
@@ -103,11 +104,14 @@ def round_nums(values, digits: int) -> list[float | None]:
     with np.errstate(over="ignore", invalid="ignore"):
         y = a * scale
         r = np.rint(y)
-        doubtful = ~(np.abs(np.abs(y - r) - 0.5) > 8.0 * np.spacing(np.abs(y))) | ~(np.abs(y) < 2.0 ** 50)
+        ay = np.abs(y)
+        # more than 8 ulps of y from a half (|y| / 2**49 is at least that), and small enough
+        sure = (np.abs(np.abs(y - r) - 0.5) > ay * 2.0 ** -49) & (ay < 2.0 ** 50)
     out = (r / scale).tolist()
-    for i in np.flatnonzero(doubtful).tolist():
-        v = float(a[i])
-        out[i] = round(v, digits) if math.isfinite(v) else None
+    if np.count_nonzero(sure) < a.size:          # (several times quicker than sure.all() on short arrays)
+        for i in np.flatnonzero(~sure).tolist():
+            v = float(a[i])
+            out[i] = round(v, digits) if math.isfinite(v) else None
     return out
 
 
@@ -123,9 +127,25 @@ def _unvec3(d: dict) -> tuple[float, float, float]:
     return (_f(d["x"]), _f(d["y"]), _f(d["z"]))
 
 
+def _float_subclass(value: Any) -> float:
+    # what json.dumps also takes (numpy.float64 is a float); orjson asks about anything else
+    if isinstance(value, float):
+        return float(value)
+    raise TypeError(f"Object of type {type(value).__name__} is not JSON serializable")
+
+
 def dumps(payload: dict) -> bytes:
-    # allow_nan=False: a stray inf/nan must fail here, not produce JSON Foxglove cannot parse
-    return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+    """Compact JSON, UTF-8. orjson is several times faster than json.dumps (which was the largest part of
+    recording a tick) and writes the same document but for the spelling of floats below 1e-4 (0.0000123
+    or 1.23e-7 where json writes 1.23e-05; either is the shortest repr that parses back to the same
+    float) and of non-ASCII text (UTF-8 instead of \\u escapes)."""
+    data = orjson.dumps(payload, default=_float_subclass)
+    # orjson writes inf/nan as null where json.dumps(allow_nan=False) refuses them: a stray one must fail
+    # here, not read back as a value we never had. Without a null in the output there was none; with one
+    # (a real None, or text that contains it), json.dumps decides.
+    if b"null" in data:
+        json.dumps(payload, allow_nan=False)
+    return data
 
 
 # --- images -------------------------------------------------------------------------------------
@@ -237,8 +257,9 @@ def encode_truth(v: VehicleTruth) -> dict:
 def encode_expert_plan(p: ExpertPlan) -> dict:
     # flat x and y lists (Foxglove: no arrays of arrays), rounded to the millimetre: 50 Hz x 80 points
     pts = np.asarray(p.points, float).reshape(-1, 2)
+    xy = round_nums(pts.T, 3)            # x then y, rounded in one pass
     return {"timestamp": stamp(p.t), "t": p.t, "step_s": float(p.step_s),
-            "x": round_nums(pts[:, 0], 3), "y": round_nums(pts[:, 1], 3),
+            "x": xy[:len(pts)], "y": xy[len(pts):],
             "perturbed": bool(p.perturbed), "steer_offset": _num(p.steer_offset),
             "pedal_offset": _num(p.pedal_offset)}
 

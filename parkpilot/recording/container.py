@@ -2,8 +2,12 @@
 so a recovered file is indistinguishable in format from a cleanly finished one)."""
 from __future__ import annotations
 
-from typing import IO
+import itertools
+import struct
+from typing import IO, Iterable
 
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 
 from parkpilot import __version__
@@ -24,6 +28,70 @@ def new_mcap_writer(stream: IO[bytes], *, chunk_size: int = CHUNK_SIZE) -> Write
     # on open without decompressing every chunk.
     return Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD,
                   index_types=IndexType.ALL, enable_crcs=True, enable_data_crcs=True)
+
+
+# A Message record up to its payload: opcode, record length, channel id, sequence, log time, publish time
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIELDS_SIZE = _MESSAGE_HEAD.size - 9      # what the record length counts besides the payload
+
+
+class _MessageIndex(MessageIndex):
+    """mcap's MessageIndex record, serialized in one struct.pack (mcap's own write() makes two small
+    writes per message of the chunk, when the chunk closes); the same bytes."""
+
+    def write(self, stream) -> None:
+        n = len(self.records)
+        stream.write(struct.pack(f"<BQHI{2 * n}Q", Opcode.MESSAGE_INDEX, 6 + 16 * n, self.channel_id, 16 * n,
+                                 *itertools.chain.from_iterable(self.records)))
+
+
+class MessageAppender:
+    """Writer.add_message for a tick's messages: the same bytes, statistics and indexes at a fraction
+    of its cost (per message, mcap's writer builds a record object and makes seven small writes and two
+    seeks; here it is one struct.pack and one write). It fills the writer's own open chunk and
+    statistics, which mcap keeps private, and closes the chunk where add_message would (as soon as it
+    exceeds the chunk size), so the file is byte-identical to one written message by message."""
+
+    def __init__(self, writer: Writer):
+        # AttributeError here, when the recording starts, if an mcap release renames these
+        self._statistics = writer._Writer__statistics
+        self._chunk = writer._Writer__chunk_builder
+        self._chunk_size = writer._Writer__chunk_size
+        self._finalize_chunk = writer._Writer__finalize_chunk
+
+    def add(self, messages: Iterable[tuple[int, int, bytes]], publish_time: int, sequence: int) -> None:
+        """Append (channel id, log time ns, payload) messages, in order, all with this publish time
+        and sequence."""
+        stats, chunk = self._statistics, self._chunk
+        counts = stats.channel_message_counts
+        for channel_id, log_time, data in messages:
+            head = _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIELDS_SIZE + len(data), channel_id,
+                                      sequence, log_time, publish_time)
+            if stats.message_count == 0:
+                stats.message_start_time = log_time
+            elif log_time < stats.message_start_time:
+                stats.message_start_time = log_time
+            if log_time > stats.message_end_time:
+                stats.message_end_time = log_time
+            counts[channel_id] += 1
+            stats.message_count += 1
+            if chunk.num_messages == 0:
+                chunk.message_start_time = log_time
+            elif log_time < chunk.message_start_time:
+                chunk.message_start_time = log_time
+            if log_time > chunk.message_end_time:
+                chunk.message_end_time = log_time
+            records = chunk.record_writer
+            offset = records.count
+            index = chunk.message_indices.get(channel_id)
+            if index is None:
+                index = chunk.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
+            index.records.append((log_time, offset))
+            chunk.num_messages += 1
+            record = head + data
+            records.write(record)
+            if offset + len(record) > self._chunk_size:
+                self._finalize_chunk()
 
 
 def finish_open_chunk(writer: Writer) -> None:

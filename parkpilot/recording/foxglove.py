@@ -67,20 +67,20 @@ def _yaw_quat(yaw: float) -> dict[str, float]:
 
 def _matrix_quat(r: np.ndarray) -> dict[str, float]:
     """Unit quaternion of a 3x3 rotation matrix (Shepperd's method)."""
-    m = np.asarray(r, float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    m = np.asarray(r, float).tolist()        # Python floats, so the quaternion's parts are floats too
+    tr = m[0][0] + m[1][1] + m[2][2]
     if tr > 0:
         s = 2.0 * math.sqrt(tr + 1.0)
-        w, x, y, z = 0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
+        w, x, y, z = 0.25 * s, (m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s
+    elif m[0][0] > m[1][1] and m[0][0] > m[2][2]:
+        s = 2.0 * math.sqrt(1.0 + m[0][0] - m[1][1] - m[2][2])
+        w, x, y, z = (m[2][1] - m[1][2]) / s, 0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s
+    elif m[1][1] > m[2][2]:
+        s = 2.0 * math.sqrt(1.0 + m[1][1] - m[0][0] - m[2][2])
+        w, x, y, z = (m[0][2] - m[2][0]) / s, (m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s
     else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
+        s = 2.0 * math.sqrt(1.0 + m[2][2] - m[0][0] - m[1][1])
+        w, x, y, z = (m[1][0] - m[0][1]) / s, (m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s
     n = math.sqrt(w * w + x * x + y * y + z * z)
     return {"x": x / n, "y": y / n, "z": z / n, "w": w / n}
 
@@ -96,13 +96,6 @@ def _color(bgr_or_rgb: Iterable[float], a: float = 1.0, *, bgr: bool = False) ->
 
 def _pose(x: float, y: float, z: float, yaw: float) -> dict:
     return {"position": _vec(x, y, z), "orientation": _yaw_quat(yaw)}
-
-
-def _short_pose(x: float, y: float, z: float, yaw: float) -> dict:
-    """A pose rounded to 0.1 mm and 1e-6 (a path of them stays small)."""
-    q = _yaw_quat(yaw)
-    return {"position": {"x": round(float(x), 4), "y": round(float(y), 4), "z": float(z)},
-            "orientation": {k: round(v, 6) for k, v in q.items()}}
 
 
 def _finite(*v: float) -> bool:
@@ -144,19 +137,29 @@ def camera_calibration(t: float, cal) -> dict:
 
 
 def poses_in_frame(t: float, points_xy, frame_id: str = CAR) -> dict:
-    """A path of (x, y) points in `frame_id`, each pose heading along the path."""
+    """A path of (x, y) points in `frame_id`, each pose heading along the path, rounded to 0.1 mm and 1e-6
+    (a path of them stays small)."""
+    from parkpilot.recording.codec import round_nums      # codec imports this module
     pts = np.asarray(points_xy, float).reshape(-1, 2)
     pts = pts[np.isfinite(pts).all(axis=1)]
     if len(pts) > PLAN_MAX_POSES:
-        pts = pts[np.unique(np.linspace(0, len(pts) - 1, PLAN_MAX_POSES).round().astype(int))]
-    poses, yaw = [], 0.0
-    for i, (x, y) in enumerate(pts):
-        j = min(i + 1, len(pts) - 1)
+        # more points than poses: the rounded indices step by more than 1, so none repeats
+        pts = pts[np.linspace(0, len(pts) - 1, PLAN_MAX_POSES).round().astype(int)]
+    xy = pts.tolist()
+    n = len(xy)
+    yaws, yaw = [], 0.0
+    for i in range(n):
+        j = min(i + 1, n - 1)
         k = j - 1 if j == i else i
-        dx, dy = pts[j] - pts[k] if j != k else (0.0, 0.0)
+        dx, dy = (xy[j][0] - xy[k][0], xy[j][1] - xy[k][1]) if j != k else (0.0, 0.0)
         if dx or dy:
             yaw = math.atan2(dy, dx)          # else: the heading of the point before (or 0)
-        poses.append(_short_pose(x, y, 0.05, yaw))
+        yaws.append(0.5 * yaw)
+    # rounded as round(v, 4) and round(v, 6) would, all at once; quaternion x and y are 0.0
+    position = round_nums(pts.T, 4)
+    quat = round_nums([math.sin(h) for h in yaws] + [math.cos(h) for h in yaws], 6)
+    poses = [{"position": {"x": position[i], "y": position[n + i], "z": 0.05},
+              "orientation": {"x": 0.0, "y": 0.0, "z": quat[i], "w": quat[n + i]}} for i in range(n)]
     return {"timestamp": _stamp(t), "frame_id": frame_id, "poses": poses}
 
 

@@ -24,7 +24,8 @@ from parkpilot.errors import RecordingError
 from parkpilot.recording import codec
 from parkpilot.recording import foxglove as fox
 from parkpilot.recording.container import (FLUSH_INTERVAL_S, LIBRARY, MESSAGE_ENCODING, SCHEMA_ENCODING,
-                                           CHUNK_SIZE, finish_open_chunk, new_mcap_writer)
+                                           CHUNK_SIZE, MessageAppender, finish_open_chunk,
+                                           new_mcap_writer)
 from parkpilot.recording.durable import move_into_place, sync_dir, sync_file
 from parkpilot.recording.metadata import (EPISODE_RECORD, OUTCOME_RECORD, EpisodeMetadata,
                                           outcome_record, sha256_text)
@@ -111,6 +112,7 @@ class EpisodeWriter:
         try:
             self._writer = new_mcap_writer(self._stream, chunk_size=chunk_size)
             self._channels = ChannelTable(self._writer)
+            self._messages = MessageAppender(self._writer)
             self._writer.start(profile="", library=LIBRARY)
             self._writer.add_metadata(EPISODE_RECORD, self.metadata.to_record())
             self._sync()
@@ -185,12 +187,12 @@ class EpisodeWriter:
         add(codec.TICK, t, codec.encode_tick(TickStamp(t, self.ticks, None if bundle is None
                                                        else float(bundle.t))))
         try:
-            for topic, log_ns, data in out:
-                cid = self._channels.channel_id(topic)
-                # log_time: the record's own time (what Foxglove plays by); publish_time: the tick
-                # time; sequence: the tick index (groups a tick's messages back together)
-                self._writer.add_message(cid, log_time=log_ns, data=data, publish_time=tick_ns,
-                                         sequence=self.ticks)
+            # log_time: the record's own time (what Foxglove plays by); publish_time: the tick time;
+            # sequence: the tick index (groups a tick's messages back together). A generator, so each
+            # channel is registered right before its first message, as ChannelTable promises.
+            channel_id = self._channels.channel_id
+            self._messages.add(((channel_id(topic), log_ns, data) for topic, log_ns, data in out),
+                               publish_time=tick_ns, sequence=self.ticks)
             self.ticks += 1
             if self.first_t is None:
                 self.first_t = t
