@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from parkpilot.geometry import Pose2
+from parkpilot.geometry import Pose2, wrap_angle
 from parkpilot.safety.supervisor import (UltrasonicMount, arc_poses, collision_ahead_m, default_ultrasonic_mounts,
                                          echo_points, first_contact, path_poses, reexpress_points,
                                          stopping_distance)
@@ -105,6 +105,66 @@ def test_path_poses_do_not_depend_on_the_path_beyond_the_sweep(seed, n, length, 
     a = path_poses(pts, length, step)
     b = path_poses(np.vstack([pts[:far], tail]), length, step)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def _path_headings_by_definition(points, length, min_segment=0.05, smooth=0.5):
+    """The heading of each swept segment as path_poses defines it, the slow way: every segment's length-
+    weighted average over all segments whose middles lie within smooth / 2 of its own."""
+    kept, seg, yaw, start = [(0.0, 0.0)], [], 0.0, 0.0
+    for px, py in np.asarray(points, dtype=float).tolist():
+        dx, dy = px - kept[-1][0], py - kept[-1][1]
+        d = math.hypot(dx, dy)
+        if d < min_segment:
+            continue
+        if seg:
+            ang = math.atan2(dy, dx)
+            car = ang if math.cos(ang - yaw) >= 0.0 else ang + math.pi
+            yaw = yaw + wrap_angle(car - yaw)
+        seg.append((start, d, yaw))
+        kept.append((px, py))
+        start += d
+    mids = [(a + 0.5 * d, d, y) for a, d, y in seg]
+    out = []
+    for a, d, _ in seg:
+        num = den = 0.0
+        for m, dk, yk in mids:
+            if abs(m - (a + 0.5 * d)) <= 0.5 * smooth:
+                num += dk * yk
+                den += dk
+        out.append(num / den)
+        if a + d >= length:
+            break
+    return out
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 80), st.floats(0.05, 4.0), st.sampled_from([0.02, 0.05, 0.1, 0.3]))
+def test_path_poses_headings_are_the_windowed_averages(seed, n, length, spacing):
+    # path_poses only visits the segments near each one: the same headings, bit for bit, as averaging
+    # over all of them
+    rng = np.random.default_rng(seed)
+    pts = np.cumsum(rng.normal(spacing, spacing * rng.choice([0.1, 1.0, 3.0]), (n, 2)), axis=0)
+    poses, _ = path_poses(pts, length, 0.05)
+    headings = list(dict.fromkeys(poses[1:, 2].tolist()))        # one per swept segment, in order
+    expected = _path_headings_by_definition(pts, length)
+    assert all(h in expected for h in headings)
+    assert headings == list(dict.fromkeys(expected))[:len(headings)]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 12), st.sampled_from([-1, 0, 1]), st.floats(-0.6, 0.6),
+       st.floats(0.0, 6.0))
+def test_collision_ahead_is_first_contact_on_each_sweep(seed, n_obstacles, direction, wheel_angle, length):
+    # both sweeps go through one footprint test: the same answer as testing each on its own
+    rng = np.random.default_rng(seed)
+    obstacles = rng.uniform(-3.0, 8.0, (n_obstacles, 2))
+    plan = np.cumsum(rng.normal(0.1, 0.05, (40, 2)), axis=0)
+    arc, along = collision_ahead_m(obstacles, P, direction=direction, wheel_angle=wheel_angle, length=length,
+                                   margin=0.05, plan_points=plan)
+    alone = (first_contact(*arc_poses(wheel_angle, direction, length, 0.05, P.wheelbase), obstacles, P, 0.05)
+             if direction else math.inf)
+    assert arc == alone
+    assert along == first_contact(*path_poses(plan, length, 0.05), obstacles, P, 0.05)
 
 
 def test_first_contact():

@@ -69,9 +69,12 @@ def _key(e: _Event) -> tuple[float, int, int]:
     return (e.t, e.prio, e.seq)
 
 
+_sum = np.add.reduce          # = ndarray.sum() (axis None), without its Python-level wrapper
+
+
 def _finite(*vals) -> bool:
     try:
-        return all(math.isfinite(v) for v in vals)
+        return all(map(math.isfinite, vals))
     except TypeError:
         return False
 
@@ -146,12 +149,13 @@ class Ekf:
         events = []
         for kind, samples in (("imu", bundle.imu), ("wheel", bundle.wheel_speed),
                               ("steering", bundle.steering), ("gnss", bundle.gnss)):
+            prio = _PRIO[kind]
             for s in samples:
                 if self._valid(kind, s, t_ref):
-                    events.append(_Event(s.t, _PRIO[kind], next(self._seq), kind, s))
+                    events.append(_Event(s.t, prio, next(self._seq), kind, s))
                 else:
                     self.stats["ignored_invalid"] += 1
-        self._passthrough(bundle, t_ref)
+        self._passthrough(bundle, [e.sample for e in events if e.kind == "steering"], t_ref)
         events.sort(key=_key)
         self._insert(events)
         return self.estimate(bundle.t)
@@ -192,8 +196,8 @@ class Ekf:
         if kind == "imu":
             if not isinstance(s, ImuSample) or len(s.accel) != 3 or len(s.gyro) != 3:
                 return False
-            return (_finite(*s.accel, *s.gyro) and all(abs(a) <= c.max_abs_accel for a in s.accel)
-                    and all(abs(g) <= c.max_abs_gyro for g in s.gyro))
+            return (_finite(*s.accel, *s.gyro) and max(map(abs, s.accel)) <= c.max_abs_accel
+                    and max(map(abs, s.gyro)) <= c.max_abs_gyro)
         if kind == "wheel":
             return isinstance(s, WheelSpeedSample) and _finite(s.speed) and abs(s.speed) <= c.max_abs_speed
         if kind == "steering":
@@ -205,10 +209,11 @@ class Ekf:
                     and s.sigma_xy >= 0 and s.sigma_yaw >= 0)
         return False
 
-    def _passthrough(self, b: SensorBundle, t_ref: float) -> None:
+    def _passthrough(self, b: SensorBundle, steering: list[SteeringSample], t_ref: float) -> None:
+        """`steering`: the bundle's valid steering samples (already checked for fusion), in order."""
         pt, c = self._pass, self.config
-        for s in b.steering:
-            if self._valid("steering", s, t_ref) and s.t >= pt.steering_t:
+        for s in steering:
+            if s.t >= pt.steering_t:
                 pt.steering_t, pt.steering = s.t, s.steering_wheel_angle
         for s in b.pedals:
             ok = _finite(s.t, s.throttle, s.brake) and s.t <= t_ref + c.max_future_s
@@ -255,13 +260,21 @@ class Ekf:
         if cut:
             del log[:min(cut, len(log) - 1)]
 
+    # Snapshots hold kf.x and kf.P themselves, not copies: the filter replaces those arrays on every
+    # predict and update, and the few in-place edits (_writable) copy them first, so a logged array is
+    # never modified.
     def _snapshot(self) -> tuple:
         kf = self._kf
-        return (kf.x.copy(), kf.P.copy(), self._init, self._t, self._imu, self._last_ws, self._ws_reject_since)
+        return (kf.x, kf.P, self._init, self._t, self._imu, self._last_ws, self._ws_reject_since)
 
     def _restore(self, snap: tuple) -> None:
-        x, P, self._init, self._t, self._imu, self._last_ws, self._ws_reject_since = snap
-        self._kf.x, self._kf.P = x.copy(), P.copy()
+        self._kf.x, self._kf.P, self._init, self._t, self._imu, self._last_ws, self._ws_reject_since = snap
+
+    def _writable(self) -> tuple[np.ndarray, np.ndarray]:
+        """kf.x and kf.P as fresh copies, to be modified in place (they may be held by a snapshot)."""
+        kf = self._kf
+        kf.x, kf.P = kf.x.copy(), kf.P.copy()
+        return kf.x, kf.P
 
     def _apply(self, e: _Event) -> None:
         # The state before e is the last logged snapshot (events are applied in log order).
@@ -270,7 +283,7 @@ class Ekf:
             self._apply_unchecked(e)
         except (np.linalg.LinAlgError, ValueError, OverflowError, ZeroDivisionError):
             self._kf.x = np.full((N, 1), np.nan)        # handled just below
-        if not (math.isfinite(self._kf.x.sum()) and math.isfinite(self._kf.P.sum())):
+        if not (math.isfinite(_sum(self._kf.x, None)) and math.isfinite(_sum(self._kf.P, None))):
             # Defence in depth: inputs are validated, so this should never happen; if it does, the
             # event is dropped and the state is the one before it.
             self._restore(before)
@@ -329,8 +342,8 @@ class Ekf:
     # --- measurement updates ----------------------------------------------------------------------
     def _update_wheel(self, e: _Event) -> None:
         s, kf = e.sample, self._kf
-        H, hx, R = wheel_model(kf.x, self.config, s.speed)
-        ok, _ = kf.gated_update(np.array([[s.speed]]), H, hx, R, self._gate1)
+        H, hx, r = wheel_model(kf.x, self.config, s.speed)
+        ok, _ = kf.gated_update_scalar(s.speed, H, hx, r, self._gate1)
         self._last_ws = s.speed
         if ok:
             self._ws_reject_since = None
@@ -341,11 +354,11 @@ class Ekf:
             self._ws_reject_since = s.t
         elif s.t - self._ws_reject_since >= self.config.wheel_reset_s:
             # Every wheel sample disagrees with the speed estimate for a second: the estimate is wrong.
-            P = kf.P
+            x, P = self._writable()
             P[V, :] = 0.0
             P[:, V] = 0.0
             P[V, V] = self.config.init_sigma_v ** 2
-            kf.x[V, 0] = s.speed / (1.0 + kf.x[KS, 0])
+            x[V, 0] = s.speed / (1.0 + x[KS, 0])
             self._ws_reject_since = None
             if e.first:
                 self.stats["velocity_resets"] += 1
@@ -354,9 +367,9 @@ class Ekf:
         if self._imu is None:
             return
         kf, p = self._kf, self.params
-        H, hx, R = kinematic_model(kf.x, self.config, e.sample.steering_wheel_angle, p.steering_ratio,
+        H, hx, r = kinematic_model(kf.x, self.config, e.sample.steering_wheel_angle, p.steering_ratio,
                                    p.wheelbase)
-        ok, _ = kf.gated_update(np.array([[self._imu[1]]]), H, hx, R, self._gate1)
+        ok, _ = kf.gated_update_scalar(self._imu[1], H, hx, r, self._gate1)
         if not ok and e.first:
             self.stats["steering_rejected"] += 1
 
@@ -400,20 +413,21 @@ class Ekf:
         """Position (and yaw, if it too disagrees) from this fix; their correlations with the rest of the
         state are dropped and their variances inflated, so the next fixes pull the filter in quickly."""
         s = s.fix if isinstance(s, _RelocFix) else s
-        kf, c = self._kf, self.config
+        c = self.config
+        x, P = self._writable()
         P0 = initial_covariance(c)
         idx = [X, Y, EX, EY] + ([YAW, EYAW] if reset_yaw else [])
-        kf.P[idx, :] = 0.0
-        kf.P[:, idx] = 0.0
+        P[idx, :] = 0.0
+        P[:, idx] = 0.0
         for i in idx:
             for j in idx:
-                kf.P[i, j] = P0[i, j]
-        kf.P[X, X] *= c.reloc_inflation
-        kf.P[Y, Y] *= c.reloc_inflation
-        kf.x[X, 0], kf.x[Y, 0], kf.x[EX, 0], kf.x[EY, 0] = s.x, s.y, 0.0, 0.0
+                P[i, j] = P0[i, j]
+        P[X, X] *= c.reloc_inflation
+        P[Y, Y] *= c.reloc_inflation
+        x[X, 0], x[Y, 0], x[EX, 0], x[EY, 0] = s.x, s.y, 0.0, 0.0
         if reset_yaw:
-            kf.P[YAW, YAW] *= c.reloc_inflation
-            kf.x[YAW, 0], kf.x[EYAW, 0] = s.yaw, 0.0
+            P[YAW, YAW] *= c.reloc_inflation
+            x[YAW, 0], x[EYAW, 0] = s.yaw, 0.0
 
 
 @dataclass(frozen=True)

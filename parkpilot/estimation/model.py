@@ -96,15 +96,15 @@ class MotionModel:
         q[EX] = q[EY] = c.gnss_gm_sigma ** 2 * (1.0 - phi * phi)
         q[EYAW] = c.gnss_yaw_gm_sigma ** 2 * (1.0 - phi_yaw * phi_yaw)
         Q = np.zeros((N, N))
-        Q.flat[::N + 1] = q
+        Q.ravel()[::N + 1] = q            # a view of the diagonal: much cheaper than Q.flat
         return xn, F, Q
 
 
 _EYE = np.eye(N)
 
 
-def wheel_model(x: np.ndarray, cfg: EkfConfig, z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Wheel speed = v (1 + wheel_scale). Returns (H, hx, R)."""
+def wheel_model(x: np.ndarray, cfg: EkfConfig, z: float) -> tuple[np.ndarray, float, float]:
+    """Wheel speed = v (1 + wheel_scale). Returns (H, h(x), R) with h(x) and R as scalars."""
     v, ks = x[V, 0], x[KS, 0]
     H = np.zeros((1, N))
     H[0, V] = 1.0 + ks
@@ -114,13 +114,14 @@ def wheel_model(x: np.ndarray, cfg: EkfConfig, z: float) -> tuple[np.ndarray, np
         r = cfg.wheel_min_speed ** 2 / 3.0 + cfg.wheel_sigma ** 2
     else:
         r = cfg.wheel_sigma ** 2 + cfg.wheel_resolution ** 2 / 12.0
-    return H, np.array([[v * (1.0 + ks)]]), np.array([[r]])
+    return H, v * (1.0 + ks), r
 
 
 def kinematic_model(x: np.ndarray, cfg: EkfConfig, steering_wheel_angle: float, steering_ratio: float,
-                    wheelbase: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    wheelbase: float) -> tuple[np.ndarray, float, float]:
     """Pseudo-measurement: the gyro reading z = bias + v tan(delta - offset) / L (no side slip at the rear
-    axle). At standstill it observes the gyro bias directly; while driving it ties yaw rate to speed."""
+    axle). At standstill it observes the gyro bias directly; while driving it ties yaw rate to speed.
+    Returns (H, h(x), R) with h(x) and R as scalars."""
     v, bg, off = x[V, 0], x[BG, 0], x[DOFF, 0]
     delta = steering_wheel_angle / steering_ratio - off
     tn = math.tan(delta)
@@ -132,7 +133,7 @@ def kinematic_model(x: np.ndarray, cfg: EkfConfig, steering_wheel_angle: float, 
     H[0, DOFF] = -v * sec2 / wheelbase
     sd = v * sec2 / wheelbase * cfg.steering_sigma / steering_ratio
     r = cfg.gyro_sample_sigma ** 2 + cfg.kin_sigma ** 2 + (cfg.kin_rel_sigma * rate) ** 2 + sd * sd
-    return H, np.array([[bg + rate]]), np.array([[r]])
+    return H, bg + rate, r
 
 
 _H_GNSS = np.zeros((3, N))

@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import enum
 import math
+import operator
 from dataclasses import dataclass, field
 from typing import Mapping
 
@@ -251,11 +252,13 @@ def arc_poses(wheel_angle: float, direction: int, length: float, step: float,
     kappa = math.tan(wheel_angle) / wheelbase
     d = direction * s
     yaw = kappa * d
+    poses = np.empty((len(s), 3))                 # filled column by column: np.stack costs more
     if abs(kappa) < 1e-9:
-        x, y = d, np.zeros_like(d)
+        poses[:, 0], poses[:, 1] = d, 0.0
     else:
-        x, y = np.sin(yaw) / kappa, (1.0 - np.cos(yaw)) / kappa
-    return np.stack([x, y, yaw], axis=1), s
+        poses[:, 0], poses[:, 1] = np.sin(yaw) / kappa, (1.0 - np.cos(yaw)) / kappa
+    poses[:, 2] = yaw
+    return poses, s
 
 
 def path_poses(points: np.ndarray, length: float, step: float, *, min_segment: float = 0.05,
@@ -271,56 +274,69 @@ def path_poses(points: np.ndarray, length: float, step: float, *, min_segment: f
     often ~0.1 m apart) do not swing a 4.7 m car's nose sideways.
 
     Runs every tick on a plan of ~60 points of which the sweep (about a metre) needs a handful, so it
-    walks the path in plain floats and stops at the last segment an average can reach."""
-    pts = [(0.0, 0.0)]                          # kept points
-    seg: list[tuple[float, float, float]] = []  # (dx, dy, length)
-    starts: list[float] = []                    # arc length where each segment starts
+    walks the path in plain floats and stops at the last segment an average can reach; each average
+    visits only the segments around its own (the middles increase along the path)."""
+    xs, ys = [0.0], [0.0]                       # kept points
+    dxs: list[float] = []                       # segments (from each kept point to the next) ...
+    dys: list[float] = []
+    lens: list[float] = []
+    starts: list[float] = []                    # ... the arc length where each starts, its heading
     yaws: list[float] = []
     s_end = 0.0                                 # arc length at the last kept point
     cut = math.inf                              # no segment starting beyond this enters any average
-    yaw = 0.0
+    yaw = lx = ly = 0.0
     for px, py in np.asarray(points, dtype=float).reshape(-1, 2).tolist():
         if s_end > cut:
             break
-        lx, ly = pts[-1]
-        d = math.hypot(px - lx, py - ly)
+        dx, dy = px - lx, py - ly
+        d = math.hypot(dx, dy)
         if d < min_segment:
             continue
-        dx, dy = px - lx, py - ly
-        if seg:
+        if lens:
             ang = math.atan2(dy, dx)
             car = ang if math.cos(ang - yaw) >= 0.0 else ang + math.pi
             yaw = yaw + wrap_angle(car - yaw)   # unwrapped, continuous along the path
         # the first segment, from the car to the plan, is mostly cross-track offset, and the car's
-        # heading there is known (0 in its own frame)
-        yaws.append(yaw if seg else 0.0)
-        seg.append((dx, dy, d))
+        # heading there is known (0 in its own frame): yaw is still 0 for it
+        yaws.append(yaw)
+        dxs.append(dx)
+        dys.append(dy)
+        lens.append(d)
         starts.append(s_end)
-        pts.append((px, py))
+        xs.append(px)
+        ys.append(py)
+        lx, ly = px, py
         s_end += d
         if s_end >= length and cut == math.inf:
             # the resampling stops within this segment; averages reach 0.5 * smooth past its middle
             cut = s_end + 0.5 * smooth
-    mids = [a + 0.5 * d for a, (_, _, d) in zip(starts, seg)]
-    poses, ss = [(0.0, 0.0, 0.0)], [0.0]
+    mids = [a + 0.5 * d for a, d in zip(starts, lens)]
+    weighted = [d * y for d, y in zip(lens, yaws)]
+    poses, ss = [0.0, 0.0, 0.0], [0.0]          # poses flat: x, y, heading of each
     half = 0.5 * smooth
-    for j, (dx, dy, d) in enumerate(seg):
+    n = len(lens)
+    lo = 0                                      # segments before lo lie more than `half` behind
+    for j in range(n):
+        mj = mids[j]
+        while lo < j and mids[lo] - mj < -half:
+            lo += 1
         num = den = 0.0
-        for m, (_, _, dk), yk in zip(mids, seg, yaws):
-            if abs(m - mids[j]) <= half:
-                num += dk * yk
-                den += dk
+        for k in range(lo, n):                  # from lo on, every middle is at least -half away
+            if mids[k] - mj > half:
+                break                           # and so are all the later ones
+            num += weighted[k]
+            den += lens[k]
         heading = num / den
-        reach = min(1.0, (length - starts[j]) / d)          # the part of this segment within `length`
+        s0, d, dx, dy, x0, y0 = starts[j], lens[j], dxs[j], dys[j], xs[j], ys[j]
+        reach = min(1.0, (length - s0) / d)                 # the part of this segment within `length`
         k = max(int(math.ceil(reach * d / step)), 1)
-        x0, y0 = pts[j]
         for i in range(1, k + 1):
             f = reach * i / k
-            poses.append((x0 + f * dx, y0 + f * dy, heading))
-            ss.append(starts[j] + f * d)
-        if starts[j] + d >= length:
+            poses += (x0 + f * dx, y0 + f * dy, heading)
+            ss.append(s0 + f * d)
+        if s0 + d >= length:
             break
-    return np.asarray(poses, dtype=float), np.asarray(ss, dtype=float)
+    return np.array(poses, dtype=float).reshape(-1, 3), np.array(ss, dtype=float)
 
 
 def first_contact(poses: np.ndarray, s: np.ndarray, obstacles: np.ndarray, params: VehicleParams,
@@ -328,20 +344,37 @@ def first_contact(poses: np.ndarray, s: np.ndarray, obstacles: np.ndarray, param
     """Free travel (m) along the poses before the car's footprint, grown by `margin`, first contains an
     obstacle point: the arc length of the last pose before the first contact (0 if the car already
     touches one), inf if no pose does."""
+    return _first_contacts([(poses, s)], obstacles, params, margin)[0]
+
+
+def _first_contacts(sweeps: list[tuple[np.ndarray, np.ndarray]], obstacles: np.ndarray, params: VehicleParams,
+                    margin: float) -> list[float]:
+    """first_contact for each (poses, s) of `sweeps`, with one footprint test over all their poses: on a
+    few dozen poses the cost is numpy's per-call overhead, not the arithmetic (which is per pose, the
+    same whichever sweep a pose belongs to)."""
     obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 2)
-    if len(obstacles) == 0 or len(poses) == 0:
-        return math.inf
-    c, sn = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-    dx = obstacles[None, :, 0] - poses[:, 0:1]
-    dy = obstacles[None, :, 1] - poses[:, 1:2]
-    lx, ly = c * dx + sn * dy, -sn * dx + c * dy
+    counts = [len(poses) for poses, _ in sweeps]
+    if len(obstacles) == 0 or not any(counts):
+        return [math.inf] * len(sweeps)
+    poses = sweeps[0][0] if len(sweeps) == 1 else np.concatenate([p for p, _ in sweeps])
+    yaw = poses[:, 2:3]                                      # (K, 1): broadcasts against (M,)
+    c, sn = np.cos(yaw), np.sin(yaw)
+    dx = obstacles[:, 0] - poses[:, 0:1]
+    dy = obstacles[:, 1] - poses[:, 1:2]
+    lx, ly = c * dx + sn * dy, c * dy - sn * dx             # c dy - s dx: the same IEEE result as -s dx + c dy
     front = params.length - params.rear_overhang + margin
     inside = (lx >= -params.rear_overhang - margin) & (lx <= front) & (np.abs(ly) <= 0.5 * params.width + margin)
-    hit = inside.any(axis=1)
-    if not hit.any():
-        return math.inf
-    k = int(np.argmax(hit))
-    return float(s[k - 1]) if k > 0 else 0.0
+    hit = inside.any(axis=1).tolist()
+    out, start = [], 0
+    for (_, s), n in zip(sweeps, counts):
+        try:
+            k = hit.index(True, start, start + n) - start          # this sweep's first pose in contact
+        except ValueError:
+            out.append(math.inf)
+        else:
+            out.append(float(s[k - 1]) if k > 0 else 0.0)
+        start += n
+    return out
 
 
 def collision_ahead_m(obstacles: np.ndarray, params: VehicleParams, *, direction: int, wheel_angle: float,
@@ -350,14 +383,15 @@ def collision_ahead_m(obstacles: np.ndarray, params: VehicleParams, *, direction
     """Free travel before a collision with `obstacles` (ego-frame points): (along the arc of the current
     wheel angle in `direction`, along `plan_points` if given, else inf). `direction` 0 means the car
     cannot move: nothing ahead on the arc."""
-    arc = math.inf
+    sweeps, which = [], []
     if direction != 0:
-        arc = first_contact(*arc_poses(wheel_angle, direction, length, step, params.wheelbase),
-                            obstacles, params, margin)
-    plan = math.inf
+        sweeps.append(arc_poses(wheel_angle, direction, length, step, params.wheelbase))
+        which.append("arc")
     if plan_points is not None and len(plan_points):
-        plan = first_contact(*path_poses(plan_points, length, step), obstacles, params, margin)
-    return arc, plan
+        sweeps.append(path_poses(plan_points, length, step))
+        which.append("plan")
+    free = dict(zip(which, _first_contacts(sweeps, obstacles, params, margin)))
+    return free.get("arc", math.inf), free.get("plan", math.inf)
 
 
 def reexpress_points(points: np.ndarray, pose_then: Pose2, pose_now: Pose2) -> np.ndarray:
@@ -370,11 +404,19 @@ def reexpress_points(points: np.ndarray, pose_then: Pose2, pose_now: Pose2) -> n
 
 _EGO_FIELDS = ("x", "y", "yaw", "v", "yaw_rate", "accel", "steering_wheel_angle", "wheel_angle", "throttle",
                "brake")
+_ego_fields = operator.attrgetter(*_EGO_FIELDS)
 
 
 def _finite(v) -> bool:
     try:
         return math.isfinite(v)
+    except TypeError:
+        return False
+
+
+def _all_finite(values) -> bool:
+    try:
+        return all(map(math.isfinite, values))
     except TypeError:
         return False
 
@@ -434,8 +476,9 @@ class Supervisor:
         bad = [] if _finite(inp.t) else ["t"]
         ego = inp.ego
         if ego is not None:
-            bad += [f"ego.{n}" for n in _EGO_FIELDS if not _finite(getattr(ego, n))]
-            if ego.cov is not None and not np.all(np.isfinite(np.asarray(ego.cov, dtype=float))):
+            if not _all_finite(_ego_fields(ego)):        # the common case in one pass; else which ones
+                bad += [f"ego.{n}" for n in _EGO_FIELDS if not _finite(getattr(ego, n))]
+            if ego.cov is not None and not np.isfinite(np.asarray(ego.cov, dtype=float)).all():
                 bad.append("ego.cov")
         for name in ("driver_command", "auto_command"):
             c = getattr(inp, name)
@@ -445,7 +488,7 @@ class Supervisor:
             v = getattr(inp, name)
             if v is not None and not _finite(v):
                 bad.append(name)
-        if inp.plan_points is not None and not np.all(np.isfinite(np.asarray(inp.plan_points, dtype=float))):
+        if inp.plan_points is not None and not np.isfinite(np.asarray(inp.plan_points, dtype=float)).all():
             bad.append("plan_points")
         bad += [f"stream_times.{k}" for k, v in inp.stream_times.items() if not _finite(v)]
         if any(math.isnan(r) or r == -math.inf for r in inp.ultrasonic_ranges):
@@ -459,7 +502,7 @@ class Supervisor:
         cov, labels = np.asarray(ego.cov, dtype=float), ego.cov_labels
         if cov.ndim != 2 or cov.shape[0] < len(labels) or cov.shape[1] < len(labels):
             return ["ekf_covariance_shape"]
-        var = {n: float(cov[i, i]) for i, n in enumerate(labels)}
+        var = dict(zip(labels, cov.diagonal().tolist()))
         out = []
         if "x" in var and "y" in var and not math.sqrt(max(var["x"], 0.0) + max(var["y"], 0.0)) <= cfg.max_sigma_xy:
             out.append("ekf_uncertain:xy")
@@ -510,18 +553,18 @@ class Supervisor:
             return source.gear
         return self._prev.gear if self._prev is not None else ego.gear
 
-    def _emergency(self, inp: SupervisorInputs, ego: EgoState | None, mode: Mode) -> tuple[list[str], bool, float, float]:
+    def _emergency(self, inp: SupervisorInputs, ego: EgoState | None, mode: Mode,
+                   plan_ok: bool) -> tuple[list[str], bool, float, float]:
         """(trigger reasons, clear, free distance, stopping distance). Needs a finite state: without one
-        nothing is known about the motion (and autonomy is soft-stopped by its watchdog)."""
+        nothing is known about the motion (and autonomy is soft-stopped by its watchdog). `plan_ok`: the
+        plan points are given, finite and of shape (N, 2)."""
         cfg, p = self.config, self.params
         if ego is None or not all(_finite(getattr(ego, n)) for n in ("v", "wheel_angle")):
             return [], False, math.inf, 0.0
         stop = stopping_distance(ego.v, cfg.emergency_decel, cfg.reaction_s, cfg.stop_margin_m)
         direction = (self._gear_to_move_in(inp, ego, mode).direction if abs(ego.v) < cfg.limits.standstill_speed
                      else (1 if ego.v > 0 else -1))
-        plan = inp.plan_points if (mode == Mode.ENGAGED and inp.plan_points is not None
-                                   and self._plan_shape_ok(inp.plan_points)
-                                   and np.all(np.isfinite(np.asarray(inp.plan_points, dtype=float)))) else None
+        plan = inp.plan_points if mode == Mode.ENGAGED and plan_ok else None
         obstacles = echo_points(inp.ultrasonic_ranges, self.mounts)
         arc, along_plan = collision_ahead_m(obstacles, p, direction=direction, wheel_angle=ego.wheel_angle,
                                             length=min(stop + cfg.clear_hysteresis_m + cfg.sweep_extra_m,
@@ -565,7 +608,10 @@ class Supervisor:
         self._faults = faults
 
         # 1. Emergency: in every mode, before anything else.
-        trig, clear, free, stop = self._emergency(inp, ego, self.mode)
+        # The plan's checks were made just above (a failed one is a watchdog reason): not twice.
+        plan_ok = (inp.plan_points is not None and "non_finite:plan_points" not in non_finite
+                   and "plan_points_shape" not in problems)
+        trig, clear, free, stop = self._emergency(inp, ego, self.mode, plan_ok)
         if trig and self.mode != Mode.EMERGENCY_STOP:
             self._go(t, Mode.EMERGENCY_STOP, "emergency_stop", trig)
         elif self.mode == Mode.EMERGENCY_STOP and not trig and clear and still:

@@ -173,6 +173,14 @@ class _Normals:
         self._i += 1
         return v
 
+    def take(self, n: int) -> list[float]:
+        """The next n normals, as n calls would give them."""
+        i, buf = self._i, self._buf
+        if i + n <= len(buf):
+            self._i = i + n
+            return buf[i:i + n]
+        return [self() for _ in range(n)]
+
 
 def _quantise(v: float, res: float) -> float:
     return round(v / res) * res if res > 0 else v
@@ -249,19 +257,23 @@ class Imu(_Sensor):
         self.accel_walk = cfg.accel_bias_walk * math.sqrt(self.period)
 
     def sample(self, step: _Step, t: float) -> ImuSample:
-        n, c = self.nrm, self.cfg
+        c = self.cfg
+        # The 12 normals of a sample in one go, in the order of the original per-draw calls: the bias
+        # walks (gyro, accel per axis), then accelerometer and gyro noise.
+        r = self.nrm.take(12)
         gb, ab = self.gyro_bias, self.accel_bias
+        gw, aw = self.gyro_walk, self.accel_walk
         for i in range(3):
-            gb[i] += self.gyro_walk * n()
-            ab[i] += self.accel_walk * n()
+            gb[i] += gw * r[2 * i]
+            ab[i] += aw * r[2 * i + 1]
         w = step.w
         v = step.v(t)
         s = c.accel_noise_sigma
         # Specific force in the ego frame on flat ground: longitudinal acceleration, centripetal v*w
         # (the rear-axle point has no side slip in the bicycle model), and the ground's reaction to g.
-        accel = (step.acc + ab[0] + s * n(), v * w + ab[1] + s * n(), GRAVITY + ab[2] + s * n())
+        accel = (step.acc + ab[0] + s * r[6], v * w + ab[1] + s * r[7], GRAVITY + ab[2] + s * r[8])
         gs = self.gyro_sigma
-        gyro = (gb[0] + gs * n(), gb[1] + gs * n(), w * self.gyro_scale + gb[2] + gs * n())
+        gyro = (gb[0] + gs * r[9], gb[1] + gs * r[10], w * self.gyro_scale + gb[2] + gs * r[11])
         return ImuSample(t, accel, gyro)
 
 
@@ -364,12 +376,15 @@ class Ultrasonic(_Sensor):
         c = self.cfg
         px, py, pyaw = step.pose(t)      # the scene is static: cast from the pose at the sample time
         cs, sn = math.cos(pyaw), math.sin(pyaw)
-        miss = self.rng.random(len(self.rays))
+        miss = self.rng.random(len(self.rays)).tolist()
         out = []
         for (mx, my, yaws), u in zip(self.rays, miss):
+            if u < c.miss_prob:              # a lost echo: no need to cast its rays
+                out.append(math.inf)
+                continue
             sx, sy = px + cs * mx - sn * my, py + sn * mx + cs * my
-            r = min(world.raycast(sx, sy, pyaw + a, c.max_range) for a in yaws)
-            if math.isinf(r) or u < c.miss_prob:
+            r = min([world.raycast(sx, sy, pyaw + a, c.max_range) for a in yaws])
+            if math.isinf(r):
                 out.append(math.inf)
                 continue
             r += (c.noise_sigma + c.noise_rel * r) * self.nrm()

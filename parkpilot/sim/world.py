@@ -20,6 +20,7 @@ from parkpilot.types import Command, Gear, VehicleParams, VehicleTruth
 EGO, PARKED_CAR, WALL, CURB, PILLAR, ISLAND = 1, 2, 3, 4, 5, 6
 KIND_NAMES = {PARKED_CAR: "parked_car", WALL: "wall", CURB: "curb", PILLAR: "pillar", ISLAND: "island"}
 _EGO_CATEGORY = 0b1
+_STATIC_ONLY = pymunk.ShapeFilter(mask=pymunk.ShapeFilter.ALL_MASKS() ^ _EGO_CATEGORY)   # rays ignore the car
 
 
 @dataclass(frozen=True)
@@ -179,6 +180,5 @@ class World:
     def raycast(self, x: float, y: float, heading: float, max_range: float) -> float:
         """Distance to the first static surface along a ray (ultrasonic sensors); inf if none."""
         end = (x + max_range * math.cos(heading), y + max_range * math.sin(heading))
-        hit = self.space.segment_query_first((x, y), end, 0.0,
-                                             pymunk.ShapeFilter(mask=pymunk.ShapeFilter.ALL_MASKS() ^ _EGO_CATEGORY))
+        hit = self.space.segment_query_first((x, y), end, 0.0, _STATIC_ONLY)
         return math.inf if hit is None else hit.alpha * max_range
