@@ -6,11 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from parkpilot.cli import main
 from parkpilot.collection import CollectConfig, run_episode
 from parkpilot.drivers.perturb import PerturbConfig, perturb_command
-from parkpilot.drivers.plan_label import PlanLabelConfig, timed_future
+from parkpilot.drivers.plan_label import PlanLabelConfig, _timed, timed_future
 from parkpilot.errors import ConfigError
 from parkpilot.evaluation.outcome import JudgeConfig
 from parkpilot.recording import EpisodeReader, codec
@@ -110,6 +112,27 @@ def test_the_plan_label_follows_the_path_in_time_and_closes_an_offset():
     assert off[0, 1] == pytest.approx(-0.5 + 0.5 * math.exp(-0.1), abs=1e-3)
     assert off[-1, 1] == pytest.approx(-0.5, abs=1e-3)
     assert np.all(np.diff(off[:, 1]) < 0)
+
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(2, 3000), start=st.floats(0.0, 1.0), n_cusps=st.integers(0, 4),
+       speed=st.floats(0.1, 6.0), v0=st.floats(0.0, 6.0), seed=st.integers(0, 2**16),
+       count=st.sampled_from([80, 400]))
+def test_the_plan_label_of_a_long_path_is_that_of_the_whole_path(n, start, n_cusps, speed, v0, seed, count):
+    # timed_future times only a prefix of the path that reaches past its horizon: the label must be
+    # the very one the whole path gives, cusps and slow stretches beyond the prefix included.
+    rng = np.random.default_rng(seed)
+    heading = np.cumsum(rng.normal(0.0, 0.05, n))
+    xy = np.cumsum(0.1 * np.column_stack([np.cos(heading), np.sin(heading)]), axis=0)
+    speeds = speed * rng.uniform(0.2, 1.0, n)
+    cusps = np.sort(rng.choice(np.arange(1, n), size=min(n_cusps, n - 1), replace=False))
+    i0 = int(start * (n - 1))
+    pose = (float(xy[i0, 0]) + 0.2, float(xy[i0, 1]) - 0.1, float(heading[i0]))
+    cfg = PlanLabelConfig(count=count)          # 8 s or, reaching past the first prefix, 40 s
+    got = timed_future(xy, speeds, cusps, i0, pose, v0, cfg)
+    whole, _ = _timed(xy, speeds, cusps, i0, n, pose, v0, cfg)
+    assert np.array_equal(got, whole)
 
 
 # --- the episodes ------------------------------------------------------------------------------------

@@ -19,6 +19,7 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -237,6 +238,15 @@ class MpcSolver:
                            np.asarray(sol["lam_g"]).ravel())
 
 
+@lru_cache(maxsize=8)
+def shared_solver(params: VehicleParams, config: MpcConfig) -> MpcSolver:
+    """One MpcSolver per car and configuration in a process. Building the NLP costs tens of ms and a
+    collection or evaluation worker makes a few controllers an episode; a CasADi Function keeps nothing
+    between calls but its stats (read straight after each, and the loop is single-threaded), so the
+    controllers can share it."""
+    return MpcSolver(params, config)
+
+
 @dataclass
 class _Plan:
     """A solved plan in the car frame of `pose` at time `t`."""
@@ -273,7 +283,7 @@ class MpcController:
         self.p = params or VehicleParams()
         self.cfg = config or MpcConfig()
         self.tracker_cfg = tracker_config or TrackerConfig()
-        self.solver = MpcSolver(self.p, self.cfg)
+        self.solver = shared_solver(self.p, self.cfg)
         self.longitudinal = LongitudinalMap(self.p, self.cfg.longitudinal)
         self.follower = Follower(self.p, self.tracker_cfg, self.cfg.horizon, self.cfg.dt)
         self.last_solve_ms = 0.0         # wall time of this tick's solve (0.0 when none ran)

@@ -41,6 +41,8 @@ from parkpilot.types import Command, EgoState, Gear, SensorBundle, Slot, Vehicle
 # constant, not an ExpertConfig field: the expert's settings are part of collect's resolved configuration,
 # and a new field would stop older run folders from resuming.
 STALL_DONE_M = 0.15
+# plan_status's first look along the path: 200 of the planner's 0.1 m points cover plan_ahead_m (8 m).
+_AHEAD_POINTS = 200
 
 
 @dataclass(frozen=True)
@@ -151,10 +153,18 @@ class ExpertDriver:
             return PlanStatus(None)
         path = self.plan.path
         i = min(self._idx, len(path) - 1)
-        xy = path.xy[i:]
-        if len(xy) > 1:
-            s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
-            xy = xy[s <= self.plan_ahead_m]
+        # The running length along a prefix is the same as along the whole rest of the path: sum up only
+        # as much as reaches past plan_ahead_m (a long route has thousands of points).
+        take = _AHEAD_POINTS
+        while True:
+            xy = path.xy[i:i + take]
+            if len(xy) > 1:
+                s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])
+                if s[-1] <= self.plan_ahead_m and i + take < len(path):
+                    take *= 4
+                    continue
+                xy = xy[s <= self.plan_ahead_m]
+            break
         points = ego.pose.inverse_transform_points(xy) if len(xy) else None
         return PlanStatus(ego.t, points, mpc_status_of(getattr(self.tracker, "last_status", "idle")))
 
@@ -359,10 +369,13 @@ class ExpertDriver:
             return f"{dyaw:.1f} deg off"
         m = self.plan.margin
         keep = (1.0 - cfg.replan_clearance_fraction) * (m.cruise if cruising else m.manoeuvre)
-        pose = np.array([[ego.x, ego.y, ego.yaw]])
-        if keep > 0 and self.planner.checker.colliding(pose, keep)[0] and \
-                not self.planner.checker.colliding(path.poses[self._idx:self._idx + 1], keep)[0]:
-            return f"clearance under {keep:.2f} m"
+        if keep > 0:
+            # the car where it is, and where the plan has it (one query for both)
+            i = self._idx
+            here, planned = self.planner.checker.colliding(
+                np.array([[ego.x, ego.y, ego.yaw], [path.xy[i, 0], path.xy[i, 1], path.yaw[i]]]), keep)
+            if here and not planned:
+                return f"clearance under {keep:.2f} m"
         return None
 
 

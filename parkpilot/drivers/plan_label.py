@@ -83,11 +83,30 @@ def timed_future(xy: np.ndarray, speeds: np.ndarray, cusps: np.ndarray, i0: int,
                  config: PlanLabelConfig = PlanLabelConfig()) -> np.ndarray:
     """The path xy (N, 2) with its signed speeds (N,) and cusp indices, from point i0, timed and pulled
     from the car's pose (x, y, yaw) as the module docstring says: (count, 2) float32, ego frame."""
-    c = config
     x0, y0, yaw0 = (float(v) for v in pose)
     n = len(xy)
     i0 = int(np.clip(i0, 0, n - 1))
-    ahead = np.asarray(xy[i0:], float)
+    horizon = config.step_s * int(config.count)
+    # Only the stretch of path the label's horizon reaches matters, and every quantity at a point depends
+    # on the points before it alone (running sums, the cusps passed): a prefix that the timing carries
+    # past the horizon gives the very same label as the whole path, at a fraction of the cost on a long
+    # route. Grow the prefix until it does (or is the whole path).
+    take = _PREFIX_POINTS
+    while True:
+        points, t_end = _timed(xy, speeds, cusps, i0, min(i0 + take, n), (x0, y0, yaw0), v0, config)
+        if i0 + take >= n or t_end > horizon:
+            return points
+        take *= 4
+
+
+_PREFIX_POINTS = 512     # a first guess: ~50 m of the planner's 0.1 m points, 8 s at the 20 km/h road limit
+
+
+def _timed(xy: np.ndarray, speeds: np.ndarray, cusps: np.ndarray, i0: int, i1: int, pose, v0: float,
+           c: PlanLabelConfig) -> tuple[np.ndarray, float]:
+    """timed_future on the points i0..i1-1: the label, and the time the timing reaches at point i1-1."""
+    x0, y0, yaw0 = pose
+    ahead = np.asarray(xy[i0:i1], float)
     # where the car projects onto the step out of i0 (never behind i0: the nearest point is ahead enough)
     start = ahead[0]
     if len(ahead) > 1:
@@ -99,9 +118,9 @@ def timed_future(xy: np.ndarray, speeds: np.ndarray, cusps: np.ndarray, i0: int,
             ahead = np.vstack([start, ahead[1:]])
     ds = np.hypot(*np.diff(ahead, axis=0).T) if len(ahead) > 1 else np.zeros(0)
     s = np.concatenate([[0.0], np.cumsum(ds)])
-    v_plan = np.abs(np.asarray(speeds, float)[i0:])
+    v_plan = np.abs(np.asarray(speeds, float)[i0:i1])
     # the car's own speed limits how soon it gets to the planned one; each cusp restarts from a stop
-    cusp_s = [s[k - i0] for k in cusps if k > i0]
+    cusp_s = [s[k - i0] for k in cusps if i0 < k < i1]
     since = s.copy()
     base_v = np.full(len(s), v0)
     for cs in cusp_s:
@@ -125,4 +144,4 @@ def timed_future(xy: np.ndarray, speeds: np.ndarray, cusps: np.ndarray, i0: int,
     py = py + (y0 - start[1]) * w
     cy, sy = math.cos(yaw0), math.sin(yaw0)
     dx, dy = px - x0, py - y0
-    return np.stack([cy * dx + sy * dy, -sy * dx + cy * dy], axis=-1).astype(np.float32)
+    return np.stack([cy * dx + sy * dy, -sy * dx + cy * dy], axis=-1).astype(np.float32), float(t[-1])

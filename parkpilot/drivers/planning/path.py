@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -43,25 +44,27 @@ class Path:
         """(N, 3) x, y, yaw."""
         return np.column_stack([self.xy, self.yaw])
 
-    @property
+    # A path is never changed once made, and the followers ask for these every tick: computed once, and
+    # read-only so that no caller can change the shared copy.
+    @cached_property
     def step_lengths(self) -> np.ndarray:
         """(N-1,) distances between consecutive points."""
-        return np.hypot(*np.diff(self.xy, axis=0).T) if len(self.xy) > 1 else np.zeros(0)
+        return _frozen(np.hypot(*np.diff(self.xy, axis=0).T) if len(self.xy) > 1 else np.zeros(0))
 
-    @property
+    @cached_property
     def s(self) -> np.ndarray:
         """(N,) distance travelled from the first point (unsigned)."""
-        return np.concatenate([[0.0], np.cumsum(self.step_lengths)])
+        return _frozen(np.concatenate([[0.0], np.cumsum(self.step_lengths)]))
 
     @property
     def length(self) -> float:
         return float(self.step_lengths.sum())
 
-    @property
+    @cached_property
     def cusps(self) -> np.ndarray:
         """Indices where the direction of travel flips (the car stops there)."""
         d = self.direction
-        return np.flatnonzero(d[1:-1] != d[:-2]) + 1 if len(d) > 2 else np.zeros(0, dtype=int)
+        return _frozen(np.flatnonzero(d[1:-1] != d[:-2]) + 1 if len(d) > 2 else np.zeros(0, dtype=int))
 
     def reverse_length(self) -> float:
         return float(self.step_lengths[self.direction[:-1] < 0].sum())
@@ -98,6 +101,11 @@ class Path:
             if facing.any() and not facing.all():
                 d = np.where(facing, d, np.inf)
         return lo + int(np.argmin(d))
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
 
 
 def concat(paths: list[Path]) -> Path:
