@@ -67,20 +67,10 @@ class MessageAppender:
         for channel_id, log_time, data in messages:
             head = _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIELDS_SIZE + len(data), channel_id,
                                       sequence, log_time, publish_time)
-            if stats.message_count == 0:
-                stats.message_start_time = log_time
-            elif log_time < stats.message_start_time:
-                stats.message_start_time = log_time
-            if log_time > stats.message_end_time:
-                stats.message_end_time = log_time
+            _widen(stats, log_time, stats.message_count == 0)
             counts[channel_id] += 1
             stats.message_count += 1
-            if chunk.num_messages == 0:
-                chunk.message_start_time = log_time
-            elif log_time < chunk.message_start_time:
-                chunk.message_start_time = log_time
-            if log_time > chunk.message_end_time:
-                chunk.message_end_time = log_time
+            _widen(chunk, log_time, chunk.num_messages == 0)
             records = chunk.record_writer
             offset = records.count
             index = chunk.message_indices.get(channel_id)
@@ -92,6 +82,15 @@ class MessageAppender:
             records.write(record)
             if offset + len(record) > self._chunk_size:
                 self._finalize_chunk()
+
+
+def _widen(span, log_time: int, first: bool) -> None:
+    """Stretch the message time span of the file's statistics or of a chunk to cover log_time, as mcap's
+    writer does."""
+    if first or log_time < span.message_start_time:
+        span.message_start_time = log_time
+    if log_time > span.message_end_time:
+        span.message_end_time = log_time
 
 
 def finish_open_chunk(writer: Writer) -> None:
