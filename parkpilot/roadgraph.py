@@ -50,6 +50,8 @@ class RoadGraph:
                 if self.allowed(a, b):
                     self.dg.add_edge(a, b, length=d["length"])
         self.side_entries: dict[Slot, float] = {}      # parallel slots: heading from the aisle into them
+        # slot_access per slot: episode sampling asks it for every candidate start (hundreds an episode)
+        self._access: dict[Slot, Location | None] = {}
 
     def allowed(self, a: int, b: int) -> bool:
         """May a car drive along edge (a, b) from a to b?"""
@@ -168,6 +170,11 @@ class RoadGraph:
     def slot_access(self, slot: Slot) -> Location | None:
         """Point on an aisle centre-line in front of the slot's entry edge (a parallel slot's entry is its
         long side, and it may lie along a road through the lot as well as an aisle)."""
+        if slot not in self._access:
+            self._access[slot] = self._slot_access(slot)
+        return self._access[slot]
+
+    def _slot_access(self, slot: Slot) -> Location | None:
         side = self.side_entries.get(slot)
         if side is not None:
             entry = (slot.x - 0.5 * slot.width * math.cos(side), slot.y - 0.5 * slot.width * math.sin(side))

@@ -164,8 +164,8 @@ class Scene:
     extras: dict[str, Any] = field(default_factory=dict)
     slot_info: tuple[SlotInfo, ...] = ()   # one per slot (empty for scenes built by hand: defaults)
 
-    @property
-    def sha256(self) -> str:
+    @cached_property
+    def sha256(self) -> str:        # cached: the per-scene caches of episode sampling key on it
         return hashlib.sha256(self.text.encode()).hexdigest()
 
     @cached_property

@@ -17,6 +17,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -123,14 +124,11 @@ class SurroundRenderer:
         """Sky gradient above the horizon, hazy verge below. The car stays level, so this depends only on
         the camera's mounting and can be computed once."""
         app = self.appearance
-        rz = pixel_rays(cal)[..., 2:3]
+        sky_mask, t, fog = _background_terms(cal)
         hor, zen = np.array(app.sky_horizon), np.array(app.sky_zenith)
-        t = np.clip(rz / 0.6, 0.0, 1.0) ** 0.6
         sky = hor + (zen - hor) * t
-        dist = cal.z / np.maximum(-rz, 1e-6)
-        fog = 1.0 - np.exp(-dist / 250.0)
         ground = np.array(app.flat(app.outside_ground), dtype=float) * (1.0 - fog) + hor * fog
-        img = np.where(rz > 0.0, sky * app.exposure, ground)
+        img = np.where(sky_mask, sky * app.exposure, ground)
         return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
     # --- per frame ----------------------------------------------------------------------------------
@@ -228,6 +226,21 @@ class SurroundRenderer:
         fx, fy, cx, cy = cam.proj
         return np.array([(round(fx * p[0] / p[2] + cx), round(fy * p[1] / p[2] + cy)) for p in poly],
                         dtype=np.int32)
+
+
+@lru_cache(maxsize=16)
+def _background_terms(cal: CameraCalibration) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What a camera's background takes from its mounting alone, (H, W, 1) each: the sky mask, the
+    height in the sky gradient and the fog over the verge. Kept per calibration: only the colours change
+    between episodes. (Read-only: the cache hands out the same arrays.)"""
+    rz = pixel_rays(cal)[..., 2:3]
+    t = np.clip(rz / 0.6, 0.0, 1.0) ** 0.6
+    dist = cal.z / np.maximum(-rz, 1e-6)
+    fog = 1.0 - np.exp(-dist / 250.0)
+    terms = (rz > 0.0, t, fog)
+    for a in terms:
+        a.flags.writeable = False
+    return terms
 
 
 def clip_polygon(poly: list, planes: list) -> list:

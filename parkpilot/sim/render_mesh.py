@@ -33,6 +33,8 @@ TAILLIGHT = (40.0, 40.0, 175.0)
 HAZARD_YELLOW = (20.0, 185.0, 225.0)
 CURB_SIDE = (165.0, 165.0, 160.0)
 
+_UP = (0.0, 0.0, 1.0)                    # a flat face's normal
+
 # Tiers inside one object: body, parts stuck onto the body's sides, cabin (see SurroundRenderer).
 BODY, DETAIL, CABIN = 0, 1, 2
 
@@ -79,15 +81,25 @@ class MeshBuilder:
         self._objs: list[tuple[float, float, float]] = []
         # Windows reflect some sky: tint the dark glass towards this episode's horizon colour.
         self._glass = tuple(0.75 * g + 0.25 * h for g, h in zip(GLASS, appearance.sky_horizon))
+        self._shaded: dict[tuple, tuple[int, int, int]] = {}      # (base colour, normal) -> shade()
 
     # --- primitives -------------------------------------------------------------------------------
     def flat(self, pts2: np.ndarray, base) -> None:
         """A polygon painted on the ground, in the ground layer after everything added before it."""
-        pts2 = np.asarray(pts2, dtype=float)
-        if len(pts2) < 3:
+        self.flat_quads(_flat_quads(pts2), base)
+
+    def flat_quads(self, quads: list[np.ndarray], base) -> None:
+        """`flat` for a polygon already split by _flat_quads (the lot's own ground and paint, which are
+        the same in every episode: _static_flats)."""
+        if not quads:
             return
-        self._add(np.column_stack([pts2, np.zeros(len(pts2))]), self.app.flat(base), False, -1, 0,
-                  (0.0, 0.0, 1.0))
+        key = (tuple(base), _UP)
+        color = self._shaded.get(key)
+        if color is None:
+            color = self._shaded[key] = self.app.flat(base)
+        for quad in quads:
+            self._quads.append(quad)
+            self._faces.append((color, False, -1, 0, _UP))
 
     def new_object(self, x: float, y: float, split_z: float) -> int:
         self._objs.append((float(x), float(y), float(split_z)))
@@ -103,7 +115,12 @@ class MeshBuilder:
             n = _newell(pts3)
             if np.dot(n, pts3.mean(0) - np.asarray(inside, dtype=float)) < 0:
                 n = -n
-        self._add(pts3, self.app.shade(base, n), True, obj, tier, tuple(float(v) for v in n))
+        normal = tuple(float(v) for v in n)
+        key = (tuple(base), normal)
+        color = self._shaded.get(key)
+        if color is None:            # a lot has few distinct (colour, normal) pairs: walls, rows of cars
+            color = self._shaded[key] = self.app.shade(base, n)
+        self._add(pts3, color, True, obj, tier, normal)
 
     def _add(self, pts3, color, solid, obj, tier, normal) -> None:
         for quad in _split_quads(pts3, normal):
@@ -129,18 +146,18 @@ class MeshBuilder:
         """A thin vertical surface along a polyline, as two one-sided faces per piece (each side shaded
         by the sun separately; backface culling keeps the one the camera sees). A `skirt` paints the
         bottom that high in a darker shade, as the grime line along a real wall's foot."""
-        dark = tuple(0.7 * c for c in color)
-        for a, b in _pieces(np.asarray(line, dtype=float), piece):
-            d = b - a
-            ln = math.hypot(*d)
-            nrm = np.array([-d[1] / ln, d[0] / ln, 0.0])
-            mid = 0.5 * (a + b)
-            obj = self.new_object(mid[0], mid[1], height)
-            bands = [(0.0, skirt, dark), (skirt, height, color)] if 0.0 < skirt < height else [(0.0, height, color)]
-            for z0, z1, col in bands:
-                quad = np.array([[a[0], a[1], z0], [b[0], b[1], z0], [b[0], b[1], z1], [a[0], a[1], z1]])
-                self.solid(quad, col, obj, BODY, normal=tuple(nrm))
-                self.solid(quad[::-1], col, obj, BODY, normal=tuple(-nrm))
+        colors = (tuple(0.7 * c for c in color), color)         # skirt, wall
+        for (mx, my), faces in _wall_pieces(np.asarray(line, dtype=float), height, piece, skirt):
+            obj = self.new_object(mx, my, height)
+            for quads, band, normal in faces:
+                col = colors[band]
+                key = (tuple(col), normal)
+                shaded = self._shaded.get(key)
+                if shaded is None:
+                    shaded = self._shaded[key] = self.app.shade(col, np.asarray(normal, dtype=float))
+                for quad in quads:
+                    self._quads.append(quad)
+                    self._faces.append((shaded, True, obj, BODY, normal))
 
     def car(self, cx: float, cy: float, yaw: float, length: float, width: float, height: float,
             color, details: bool) -> None:
@@ -207,32 +224,17 @@ def build_mesh(scene: Scene, obstacles, app: Appearance, rng: np.random.Generato
     """The whole lot as faces: ground and paint from the scene, solids from World.obstacles (walls and
     kerbs as open polylines, cars, pillars and islands as closed footprints), stains from `rng`."""
     b = MeshBuilder(app)
+    ground, paint = _static_flats(scene, config)
     # Ground, bottom layer first: roads, then the lot (it covers the road stubs inside the gates).
-    for road in scene.roads:
-        for quad in _road_quads(road.points, road.width, config.ground_piece_m):
-            b.flat(quad, app.road_asphalt)
-    b.flat(scene.boundary, app.lot_asphalt)
+    for quads, base in ground:
+        b.flat_quads(quads, getattr(app, base))
     if config.stains:
         _stains(b, scene, rng, app)
     solids = [o for o in obstacles if o.closed]
     if config.shadows:
         _shadows(b, scene, obstacles, app)
-    # Paint.
-    for row in scene.rows:
-        if row.markings == "lines" and getattr(row, "layout", "perpendicular") == "perpendicular":
-            for quad in _slot_lines(row, scene.marking_width, config.ground_piece_m):
-                b.flat(quad, app.slot_paint)
-        elif row.markings == "lines":          # angled and parallel rows: each slot's own lines
-            for slot in (s for s in scene.slots if s.row == row.name):
-                for edge in scene.marking_lines(slot):
-                    for pa, pc in _pieces(edge, config.ground_piece_m):
-                        b.flat(_strip(pa, pc, scene.marking_width), app.slot_paint)
-    for line in _road_edge_lines(scene, config):
-        for a, c in _pieces(line, config.ground_piece_m):
-            b.flat(_strip(a, c, config.road_line_width), app.road_edge_paint)
-    for dash in _centre_dashes(scene, config):
-        for a, c in _pieces(dash, config.ground_piece_m):
-            b.flat(_strip(a, c, config.road_line_width), app.centre_paint)
+    for quads, base in paint:
+        b.flat_quads(quads, getattr(app, base))
     # Solids.
     for o in obstacles:
         if not o.closed:
@@ -261,6 +263,76 @@ def build_mesh(scene: Scene, obstacles, app: Appearance, rng: np.random.Generato
                 grown = center + (_ccw(pts) - center) * 1.02
                 b.prism(grown, 0.15, 0.75, HAZARD_YELLOW, None, obj, DETAIL)
     return b.build()
+
+
+_STATIC_FLATS: dict[tuple[str, MeshConfig], tuple[list, list]] = {}
+
+
+def _static_flats(scene: Scene, config: MeshConfig) -> tuple[list, list]:
+    """The lot's ground (roads, then the lot's asphalt) and paint (slot lines, road edge lines, centre
+    dashes) as (split quads, Appearance colour name) in paint order. They depend on the scene alone, so
+    they are built once per scene and process: shapely's line work and the polygon splitting were a
+    large part of every episode's start; only their colours differ between episodes."""
+    key = (scene.sha256, config)
+    if key in _STATIC_FLATS:
+        return _STATIC_FLATS[key]
+    ground = [(_flat_quads(quad), "road_asphalt") for road in scene.roads
+              for quad in _road_quads(road.points, road.width, config.ground_piece_m)]
+    ground.append((_flat_quads(scene.boundary), "lot_asphalt"))
+    paint = []
+    for row in scene.rows:
+        if row.markings == "lines" and getattr(row, "layout", "perpendicular") == "perpendicular":
+            paint += [(_flat_quads(quad), "slot_paint")
+                      for quad in _slot_lines(row, scene.marking_width, config.ground_piece_m)]
+        elif row.markings == "lines":          # angled and parallel rows: each slot's own lines
+            for slot in (s for s in scene.slots if s.row == row.name):
+                for edge in scene.marking_lines(slot):
+                    paint += [(_flat_quads(_strip(pa, pc, scene.marking_width)), "slot_paint")
+                              for pa, pc in _pieces(edge, config.ground_piece_m)]
+    for line in _road_edge_lines(scene, config):
+        paint += [(_flat_quads(_strip(a, c, config.road_line_width)), "road_edge_paint")
+                  for a, c in _pieces(line, config.ground_piece_m)]
+    for dash in _centre_dashes(scene, config):
+        paint += [(_flat_quads(_strip(a, c, config.road_line_width)), "centre_paint")
+                  for a, c in _pieces(dash, config.ground_piece_m)]
+    _STATIC_FLATS[key] = (ground, paint)
+    return ground, paint
+
+
+_WALL_PIECES: dict[tuple, list] = {}
+
+
+def _wall_pieces(line: np.ndarray, height: float, piece: float, skirt: float) -> list:
+    """MeshBuilder.wall's geometry: per piece of the polyline its middle (x, y) and its faces as (split
+    quads, band: 0 skirt / 1 wall, outward normal), two one-sided faces per band. The same in every
+    episode (walls and kerbs come from the scene), so kept per process."""
+    key = (line.tobytes(), line.shape, height, piece, skirt)
+    if key in _WALL_PIECES:
+        return _WALL_PIECES[key]
+    out = []
+    for a, b in _pieces(line, piece):
+        d = b - a
+        ln = math.hypot(*d)
+        nrm = np.array([-d[1] / ln, d[0] / ln, 0.0])
+        mid = 0.5 * (a + b)
+        bands = [(0.0, skirt, 0), (skirt, height, 1)] if 0.0 < skirt < height else [(0.0, height, 1)]
+        faces = []
+        for z0, z1, band in bands:
+            quad = np.array([[a[0], a[1], z0], [b[0], b[1], z0], [b[0], b[1], z1], [a[0], a[1], z1]])
+            for q, n in ((quad, nrm), (quad[::-1], -nrm)):
+                normal = tuple(float(v) for v in n)
+                faces.append((_split_quads(q, normal), band, normal))
+        out.append(((float(mid[0]), float(mid[1])), faces))
+    _WALL_PIECES[key] = out
+    return out
+
+
+def _flat_quads(pts2) -> list[np.ndarray]:
+    """A ground polygon (N, 2) as the convex (4, 3) quads it is painted as (none below 3 corners)."""
+    pts2 = np.asarray(pts2, dtype=float)
+    if len(pts2) < 3:
+        return []
+    return _split_quads(np.column_stack([pts2, np.zeros(len(pts2))]), _UP)
 
 
 def _road_quads(points: np.ndarray, width: float, piece: float):
@@ -416,9 +488,12 @@ def _split_quads(p: np.ndarray, normal) -> list[np.ndarray]:
     n = len(p)
     if n == 3:
         return [np.vstack([p, p[2:]])]
-    axis = int(np.argmax(np.abs(normal)))
-    p2 = p[:, [k for k in range(3) if k != axis]]          # drop the dominant axis: a faithful 2D view
-    if _convex(p2):
+    # Drop the dominant axis (the first of equals, as np.argmax): a faithful 2D view. Plain floats, for
+    # the same reason as in _convex.
+    ax, ay, az = (abs(float(v)) for v in normal)
+    axis = 0 if ax >= ay and ax >= az else (1 if ay >= az else 2)
+    keep = [k for k in range(3) if k != axis]
+    if _convex([(q[keep[0]], q[keep[1]]) for q in p.tolist()]):
         if n == 4:
             return [p]
         quads = []
@@ -426,6 +501,7 @@ def _split_quads(p: np.ndarray, normal) -> list[np.ndarray]:
             idx = [0, i, i + 1, min(i + 2, n - 1)]
             quads.append(p[idx])
         return quads
+    p2 = p[:, keep]
     tris = shapely.constrained_delaunay_triangles(Polygon(p2))
     out = []
     for t in getattr(tris, "geoms", [tris]):
@@ -436,9 +512,10 @@ def _split_quads(p: np.ndarray, normal) -> list[np.ndarray]:
     return out
 
 
-def _convex(p2: np.ndarray) -> bool:
-    # Plain floats: a mesh has thousands of these few-corner faces, and numpy's per-call cost dominates.
-    pts = p2.tolist()
+def _convex(pts: list) -> bool:
+    """Is the polygon `pts` (a list of (x, y)) convex? Plain floats: a mesh has thousands of these
+    few-corner faces, and numpy's per-call cost dominates."""
+    pts = list(pts)
     d = [(b[0] - a[0], b[1] - a[1]) for a, b in zip(pts, pts[1:] + pts[:1])]
     cross = [u[0] * v[1] - u[1] * v[0] for u, v in zip(d, d[1:] + d[:1])]
     return all(c >= -1e-9 for c in cross) or all(c <= 1e-9 for c in cross)
