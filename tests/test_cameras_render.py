@@ -159,6 +159,41 @@ def test_render_is_deterministic_for_a_seed(default_scene, episode, obstacles):
         assert np.array_equal(a[n], b[n]) and np.array_equal(c1[n], c2[n]) and np.array_equal(a[n], c1[n])
 
 
+def test_a_mesh_does_not_depend_on_what_was_built_before(default_scene, compact_scene, episode, obstacles):
+    """The lot's ground, paint and walls are kept per scene between episodes and only coloured afresh
+    (render_mesh._static_flats, _wall_pieces): a mesh built on warm caches, after other scenes and other
+    looks of the same lot, equals one built on cold caches, face for face and colour for colour."""
+    import dataclasses
+
+    from parkpilot.sim import render_mesh
+
+    def cold_caches():
+        render_mesh._STATIC_FLATS.clear()
+        render_mesh._WALL_PIECES.clear()
+
+    cold_caches()
+    cold = SurroundRenderer(default_scene, episode, obstacles).mesh
+    cold_caches()
+    for scene, seed in ((compact_scene, 1), (default_scene, 5)):
+        ep = sample_episode(scene, seed)
+        SurroundRenderer(scene, ep, World(scene, ep).obstacles)
+    warm = SurroundRenderer(default_scene, episode, obstacles).mesh
+    for f in dataclasses.fields(cold):
+        a, b = getattr(cold, f.name), getattr(warm, f.name)
+        assert (np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b), f.name
+    # Shades are kept per (base colour, normal) within a mesh: two cars parked alike keep their own paint.
+    app = render_mesh.Appearance()
+    builder = render_mesh.MeshBuilder(app)
+    paints = ((200.0, 40.0, 40.0), (40.0, 200.0, 40.0))
+    for x, paint in zip((0.0, 10.0), paints):
+        builder.car(x, 0.0, 0.3, 4.5, 1.8, 1.5, paint, True)
+    m = builder.build()
+    for obj, paint in enumerate(paints):
+        tops = {c for c, o, t, nz in zip(m.colors, m.obj, m.tier, m.normal[2])
+                if o == obj and t == render_mesh.BODY and nz == 1.0}
+        assert tops == {app.shade(paint, (0.0, 0.0, 1.0))}
+
+
 def test_appearance_varies_between_episodes(default_scene):
     pose = Pose2(30.0, 25.25, math.pi)
     views = []

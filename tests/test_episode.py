@@ -17,6 +17,22 @@ def test_same_seed_same_episode(default_scene):
     assert a.rng("imu").random() == b.rng("imu").random()
 
 
+def test_an_episode_does_not_depend_on_the_scene_caches():
+    """Sampling keeps scene-only answers between episodes (a slot's access point on the graph, the
+    start candidates): an episode drawn on a freshly loaded scene equals one drawn after many others."""
+    from parkpilot.scene import load_scene
+    from tests.conftest import ROOT
+    warm = load_scene(ROOT / "scenes" / "mixed.toml")
+    for seed in range(6):
+        sample_episode(warm, seed, EpisodeConfig(distance_class="long" if seed % 2 else "short"))
+    for seed, dclass in ((3, "long"), (4, "short")):
+        cold = load_scene(ROOT / "scenes" / "mixed.toml")
+        assert sample_episode(cold, seed, EpisodeConfig(distance_class=dclass)) == \
+            sample_episode(warm, seed, EpisodeConfig(distance_class=dclass))
+    g = warm.graph
+    assert all(g.slot_access(s) == g._slot_access(s) for s in warm.slots)
+
+
 def test_different_seeds_differ(default_scene):
     eps = [sample_episode(default_scene, s) for s in range(5)]
     assert len({e.occupied for e in eps}) == 5

@@ -266,6 +266,7 @@ def build_mesh(scene: Scene, obstacles, app: Appearance, rng: np.random.Generato
 
 
 _STATIC_FLATS: dict[tuple[str, MeshConfig], tuple[list, list]] = {}
+_CACHED_SCENES = 8                        # per-process caches start over past this many scenes
 
 
 def _static_flats(scene: Scene, config: MeshConfig) -> tuple[list, list]:
@@ -295,6 +296,8 @@ def _static_flats(scene: Scene, config: MeshConfig) -> tuple[list, list]:
     for dash in _centre_dashes(scene, config):
         paint += [(_flat_quads(_strip(a, c, config.road_line_width)), "centre_paint")
                   for a, c in _pieces(dash, config.ground_piece_m)]
+    if len(_STATIC_FLATS) >= _CACHED_SCENES:        # a process that loads scene after scene (the fuzzer)
+        _STATIC_FLATS.clear()
     _STATIC_FLATS[key] = (ground, paint)
     return ground, paint
 
@@ -323,6 +326,8 @@ def _wall_pieces(line: np.ndarray, height: float, piece: float, skirt: float) ->
                 normal = tuple(float(v) for v in n)
                 faces.append((_split_quads(q, normal), band, normal))
         out.append(((float(mid[0]), float(mid[1])), faces))
+    if len(_WALL_PIECES) >= 64 * _CACHED_SCENES:
+        _WALL_PIECES.clear()
     _WALL_PIECES[key] = out
     return out
 
