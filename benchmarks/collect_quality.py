@@ -27,7 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import ROOT, emit
+from _common import ROOT, emit, machine_probe
 
 from parkpilot.collection import CollectConfig, collect, summarize
 
@@ -71,6 +71,7 @@ def main() -> None:
         sys.exit(f"collect_quality: --scenes: expected names among {', '.join(SCENES)}, got {args.scenes!r}")
     cameras = not args.no_cameras
     base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="collect_quality_"))
+    probe = [machine_probe()]
     t0 = time.perf_counter()
     per_scene = {}
     try:
@@ -84,6 +85,7 @@ def main() -> None:
     finally:
         if not args.keep:
             shutil.rmtree(base, ignore_errors=True)
+    probe.append(machine_probe())
     # real time per worker over all scenes: simulated seconds over the wall seconds one worker spent
     sim = sum(f["mean_time_s"] * f["episodes"] for f in per_scene.values())
     wall_worker = sum(f["mean_time_s"] * f["episodes"] / f["realtime_factor"]
@@ -102,9 +104,11 @@ def main() -> None:
         "targets": {**{f"{n}_{k}": v for n, f in per_scene.items() for k, v in f["targets"].items()},
                     "realtime>=10x": rtf >= 10.0},
         "wall_s": round(time.perf_counter() - t0, 1),
+        "machine_probe_s": probe,        # before and after the run: how fast the machine was (_common.py)
         **per_scene,
     }
-    print(f"{rtf}x real time per worker over {', '.join(names)}", file=sys.stderr)
+    print(f"{rtf}x real time per worker over {', '.join(names)} (machine probe {probe[0]} s before, "
+          f"{probe[1]} s after)", file=sys.stderr)
     emit("collect_quality", figures)
 
 
