@@ -296,6 +296,7 @@ def _static_flats(scene: Scene, config: MeshConfig) -> tuple[list, list]:
     for dash in _centre_dashes(scene, config):
         paint += [(_flat_quads(_strip(a, c, config.road_line_width)), "centre_paint")
                   for a, c in _pieces(dash, config.ground_piece_m)]
+    _read_only(quads for quads, _ in ground + paint)
     if len(_STATIC_FLATS) >= _CACHED_SCENES:        # a process that loads scene after scene (the fuzzer)
         _STATIC_FLATS.clear()
     _STATIC_FLATS[key] = (ground, paint)
@@ -326,10 +327,18 @@ def _wall_pieces(line: np.ndarray, height: float, piece: float, skirt: float) ->
                 normal = tuple(float(v) for v in n)
                 faces.append((_split_quads(q, normal), band, normal))
         out.append(((float(mid[0]), float(mid[1])), faces))
+    _read_only(quads for _, faces in out for quads, _, _ in faces)
     if len(_WALL_PIECES) >= 64 * _CACHED_SCENES:
         _WALL_PIECES.clear()
     _WALL_PIECES[key] = out
     return out
+
+
+def _read_only(quad_lists) -> None:
+    # Cached quads go into every later mesh of the scene: one edited in place would change them all.
+    for quads in quad_lists:
+        for quad in quads:
+            quad.flags.writeable = False
 
 
 def _flat_quads(pts2) -> list[np.ndarray]:
