@@ -91,15 +91,8 @@ class MeshBuilder:
     def flat_quads(self, quads: list[np.ndarray], base) -> None:
         """`flat` for a polygon already split by _flat_quads (the lot's own ground and paint, which are
         the same in every episode: _static_flats)."""
-        if not quads:
-            return
-        key = (tuple(base), _UP)
-        color = self._shaded.get(key)
-        if color is None:
-            color = self._shaded[key] = self.app.flat(base)
-        for quad in quads:
-            self._quads.append(quad)
-            self._faces.append((color, False, -1, 0, _UP))
+        if quads:
+            self._append(quads, self._shade(base, _UP), False, -1, 0, _UP)
 
     def new_object(self, x: float, y: float, split_z: float) -> int:
         self._objs.append((float(x), float(y), float(split_z)))
@@ -116,14 +109,19 @@ class MeshBuilder:
             if np.dot(n, pts3.mean(0) - np.asarray(inside, dtype=float)) < 0:
                 n = -n
         normal = tuple(float(v) for v in n)
+        self._append(_split_quads(pts3, normal), self._shade(base, normal), True, obj, tier, normal)
+
+    def _shade(self, base, normal: tuple) -> tuple[int, int, int]:
+        # Appearance.shade, kept per (colour, normal): a lot has few distinct pairs (ground, walls, rows
+        # of cars), and flat() is shade() with the normal up, so both share the one table.
         key = (tuple(base), normal)
         color = self._shaded.get(key)
-        if color is None:            # a lot has few distinct (colour, normal) pairs: walls, rows of cars
-            color = self._shaded[key] = self.app.shade(base, n)
-        self._add(pts3, color, True, obj, tier, normal)
+        if color is None:
+            color = self._shaded[key] = self.app.shade(base, normal)
+        return color
 
-    def _add(self, pts3, color, solid, obj, tier, normal) -> None:
-        for quad in _split_quads(pts3, normal):
+    def _append(self, quads, color, solid, obj, tier, normal) -> None:
+        for quad in quads:
             self._quads.append(quad)
             self._faces.append((color, solid, obj, tier, normal))
 
@@ -150,14 +148,7 @@ class MeshBuilder:
         for (mx, my), faces in _wall_pieces(np.asarray(line, dtype=float), height, piece, skirt):
             obj = self.new_object(mx, my, height)
             for quads, band, normal in faces:
-                col = colors[band]
-                key = (tuple(col), normal)
-                shaded = self._shaded.get(key)
-                if shaded is None:
-                    shaded = self._shaded[key] = self.app.shade(col, np.asarray(normal, dtype=float))
-                for quad in quads:
-                    self._quads.append(quad)
-                    self._faces.append((shaded, True, obj, BODY, normal))
+                self._append(quads, self._shade(colors[band], normal), True, obj, BODY, normal)
 
     def car(self, cx: float, cy: float, yaw: float, length: float, width: float, height: float,
             color, details: bool) -> None:
@@ -296,11 +287,7 @@ def _static_flats(scene: Scene, config: MeshConfig) -> tuple[list, list]:
     for dash in _centre_dashes(scene, config):
         paint += [(_flat_quads(_strip(a, c, config.road_line_width)), "centre_paint")
                   for a, c in _pieces(dash, config.ground_piece_m)]
-    _read_only(quads for quads, _ in ground + paint)
-    if len(_STATIC_FLATS) >= _CACHED_SCENES:        # a process that loads scene after scene (the fuzzer)
-        _STATIC_FLATS.clear()
-    _STATIC_FLATS[key] = (ground, paint)
-    return ground, paint
+    return _keep(_STATIC_FLATS, key, (ground, paint), _CACHED_SCENES, (quads for quads, _ in ground + paint))
 
 
 _WALL_PIECES: dict[tuple, list] = {}
@@ -327,18 +314,20 @@ def _wall_pieces(line: np.ndarray, height: float, piece: float, skirt: float) ->
                 normal = tuple(float(v) for v in n)
                 faces.append((_split_quads(q, normal), band, normal))
         out.append(((float(mid[0]), float(mid[1])), faces))
-    _read_only(quads for _, faces in out for quads, _, _ in faces)
-    if len(_WALL_PIECES) >= 64 * _CACHED_SCENES:
-        _WALL_PIECES.clear()
-    _WALL_PIECES[key] = out
-    return out
+    return _keep(_WALL_PIECES, key, out, 64 * _CACHED_SCENES, (quads for _, faces in out for quads, _, _ in faces))
 
 
-def _read_only(quad_lists) -> None:
-    # Cached quads go into every later mesh of the scene: one edited in place would change them all.
+def _keep(cache: dict, key, value, limit: int, quad_lists):
+    """Store `value` in a per-process cache, which starts over at `limit` entries (a process that loads
+    scene after scene: the fuzzer). Its quads are made read-only: they go into every later mesh of the
+    scene, and one edited in place would change them all."""
     for quads in quad_lists:
         for quad in quads:
             quad.flags.writeable = False
+    if len(cache) >= limit:
+        cache.clear()
+    cache[key] = value
+    return value
 
 
 def _flat_quads(pts2) -> list[np.ndarray]:
