@@ -6,6 +6,9 @@ Stages, in order, each writing into its own part of OUT and marked done in OUT/p
 finished (so a kill at any point re-enters the unfinished stage, never a finished one):
 
     collect  expert demonstrations into OUT/data (collect's own --resume continues a killed collection)
+    pretrain OUT/pretrain, when `pretrain_config` is given: a first model (the no-cameras one, about ten
+             times the samples per second of the camera model) whose best checkpoint is the warm start
+             of the train stage (`train --warm-start`); resumed and budgeted as the train stage is
     train    OUT/train (train --resume continues from OUT/train/last; the wall-time budget is the total
              over all attempts); torchrun with `train_processes` processes (DistributedDataParallel)
     ship     OUT/model: OUT/train/best in the shipped format (learning/ship.py)
@@ -31,7 +34,7 @@ from parkpilot.config import load_toml, to_dict
 from parkpilot.errors import ConfigError
 from parkpilot.run_state import RunState
 
-STAGES = ("collect", "train", "ship", "eval", "report")
+STAGES = ("collect", "pretrain", "train", "ship", "eval", "report")
 STATE_FILE = "pipeline.json"
 REPO = Path(__file__).resolve().parents[1]
 RANGES = ("short", "long")
@@ -45,6 +48,11 @@ class PipelineConfig:
     perturb: float = 0.0                # collect --perturb SIGMA: DART-style bursts on the expert's commands
     seed: int = 0
     workers: int = 2                    # collect / eval worker processes
+    # The pretrain stage (skipped when empty): this config is trained first, for `pretrain_minutes`; the
+    # train stage then starts from its best checkpoint (`train --warm-start`: the tensors the two models
+    # share are loaded, the rest, e.g. the vision, starts new)
+    pretrain_config: str = ""
+    pretrain_minutes: float = 0.0
     train_config: str = "configs/cpu.toml"
     train_minutes: float = 85.0         # wall-time budget of the train stage, over all its attempts
     train_processes: int = 2            # DDP processes (torchrun); 1: in this process
@@ -66,6 +74,12 @@ class PipelineConfig:
         if not 0.0 < self.train_minutes < 10_000.0:
             raise ConfigError(f"expected 0 < train_minutes < 10000, got {self.train_minutes}",
                               field="pipeline.train_minutes")
+        if self.pretrain_config and not 0.0 < self.pretrain_minutes < 10_000.0:
+            raise ConfigError(f"expected 0 < pretrain_minutes < 10000 with a pretrain_config, got "
+                              f"{self.pretrain_minutes}", field="pipeline.pretrain_minutes")
+        if not self.pretrain_config and self.pretrain_minutes != 0.0:
+            raise ConfigError("is only used with a pretrain_config; give one, or leave pretrain_minutes out",
+                              field="pipeline.pretrain_minutes")
         if not 0.0 <= self.eval_timeout_s < 1e6:
             raise ConfigError(f"expected 0 <= eval_timeout_s < 1e6, got {self.eval_timeout_s}",
                               field="pipeline.eval_timeout_s")
@@ -103,7 +117,7 @@ def resolve(path: str) -> Path:
 def _ours(name: str) -> bool:
     """What the stages write (a folder may hold them before pipeline.json, e.g. a collection started by
     hand with the same settings: the collect stage resumes it)."""
-    return name in ("data", "train", "model", "model.tmp", "report.md", STATE_FILE, STATE_FILE + ".tmp") or \
+    return name in ("data", "pretrain", "train", "model", "model.tmp", "report.md", STATE_FILE, STATE_FILE + ".tmp") or \
         name.startswith(("eval_", "expert_"))
 
 
@@ -160,20 +174,36 @@ class Pipeline:
         summary = json.loads((data / "summary.json").read_text())
         return {"episodes": summary["episodes"], "kept": summary["kept"], "tsr": summary["tsr"]}
 
+    def _pretrain(self) -> dict:
+        c = self.config
+        if not c.pretrain_config:
+            return {"skipped": True}
+        return self._train_run(self.out / "pretrain", c.pretrain_config, c.pretrain_minutes)
+
     def _train(self) -> dict:
         c = self.config
-        train_dir, last = self.out / "train", self.out / "train" / "last"
-        remaining = minutes_left(train_dir, c.train_minutes)
+        warm = trained_checkpoint(self.out / "pretrain") if c.pretrain_config else None
+        return self._train_run(self.out / "train", c.train_config, c.train_minutes, warm_start=warm)
+
+    def _train_run(self, train_dir: Path, config: str, minutes: float, warm_start: Path | None = None) -> dict:
+        """`train` into `train_dir` for what is left of `minutes`: a new run from `config` (and
+        `warm_start`), or `--resume` of the one a kill left there."""
+        c = self.config
+        last = train_dir / "last"
+        remaining = minutes_left(train_dir, minutes)
         if remaining > 0.05:
             args = ["train", "--data", str(self.out / "data"), "--out", str(train_dir),
                     "--max-minutes", f"{remaining:.2f}"]
-            args += ["--resume"] if last.exists() else ["--config", str(resolve(c.train_config))]
-            if c.max_steps and not last.exists():
-                args += ["--max-steps", str(c.max_steps)]
+            if last.exists():
+                args += ["--resume"]
+            else:
+                args += ["--config", str(resolve(config))]
+                args += ["--warm-start", str(warm_start)] if warm_start is not None else []
+                args += ["--max-steps", str(c.max_steps)] if c.max_steps else []
             if not self.progress:
                 args.append("--quiet")
             run_train(args, c.train_processes)
-        prov = json.loads((self._trained() / "provenance.json").read_text())
+        prov = json.loads((trained_checkpoint(train_dir) / "provenance.json").read_text())
         return {"steps": prov.get("steps"), "train_minutes": prov.get("train_minutes"),
                 "figures": prov.get("figures")}
 

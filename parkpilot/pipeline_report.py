@@ -39,15 +39,29 @@ def metric_table(out: Path) -> list[str]:
     return lines
 
 
+def training_lines(train_dir: Path, title: str) -> list[str]:
+    """One training run's paragraph: steps, time, best validation, and its curves."""
+    prov = _read(train_dir / "best" / "provenance.json") or _read(train_dir / "last" / "provenance.json")
+    if not prov:
+        return [f"{title}: no trained checkpoint.", ""]
+    fig = prov.get("figures") or {}
+    l2 = {k: (fig.get("metrics") or {}).get(k, {}).get("l2") for k in ("all", "short", "long", "near_parked")}
+    start = f", warm-started from `{prov['warm_start']['path']}`" if prov.get("warm_start") else ""
+    return [f"{title}: {prov.get('steps')} steps, {prov.get('samples')} samples, {prov.get('train_minutes', 0):.1f} "
+            f"min on {prov.get('world_size')} process(es){start}; best validation (open loop) at step "
+            f"{fig.get('step')}: L2 {_cell(l2['all'], 1, '.3f', ' m')} (short-range episodes "
+            f"{_cell(l2['short'], 1, '.3f', ' m')}, long {_cell(l2['long'], 1, '.3f', ' m')}, near parked cars "
+            f"{_cell(l2['near_parked'], 1, '.3f', ' m')}).", "",
+            f"![training curves]({train_dir.name}/curves.png)", ""]
+
+
 def write_report(out: Path, config, state: dict) -> Path:
     out = Path(out)
     data = _read(out / "data" / "summary.json")
-    best = out / "train" / "best"
-    prov = _read(best / "provenance.json")
+    prov = _read(out / "train" / "best" / "provenance.json") or _read(out / "train" / "last" / "provenance.json")
     shipped = _read(out / "model" / "provenance.json")
-    fig = prov.get("figures") or {}
-    l2 = {k: (fig.get("metrics") or {}).get(k, {}).get("l2") for k in ("all", "short", "long")}
     stages = state.get("stages", {})
+    perturbed = f", perturbed (sigma {config.perturb})" if config.perturb else ""
     size = sum(f.stat().st_size for f in (out / "model").rglob("*") if f.is_file()) if (out / "model").exists() else 0
     lines = [
         "# parkpilot pipeline report", "",
@@ -56,19 +70,17 @@ def write_report(out: Path, config, state: dict) -> Path:
         "## Stages", "",
         "| stage | wall time |", "|---|---|",
         *[f"| {name} | {stages.get(name, {}).get('wall_s', 0) / 60:.1f} min |" for name in
-          ("collect", "train", "ship", "eval")],
+          ("collect", "pretrain", "train", "ship", "eval") if name in stages],
         "", "## Configuration", "", "```toml", "[pipeline]",
         *[f"{k} = {json.dumps(v)}" for k, v in to_dict(config).items()], "```", "",
         "## Demonstrations", "",
-        (f"{data.get('episodes')} expert episodes (seeds {config.seed}..{config.seed + config.episodes - 1}, mixed "
-         f"range): success {data.get('success')}, {data.get('kept')} kept as training data, "
+        (f"{data.get('episodes')} expert episodes (seeds {config.seed}..{config.seed + config.episodes - 1}, "
+         f"{config.range} range{perturbed}): success {data.get('success')}, {data.get('kept')} kept as training data, "
          f"{data.get('bytes', 0) / 1e9:.2f} GB, in `data/`." if data else "no collection summary"), "",
         "## Training", "",
-        (f"{prov.get('steps')} steps, {prov.get('samples')} samples, {prov.get('train_minutes', 0):.1f} min on "
-         f"{prov.get('world_size')} process(es); best validation (open loop) at step {fig.get('step')}: L2 "
-         f"{_cell(l2['all'], 1, '.3f', ' m')} (short-range episodes {_cell(l2['short'], 1, '.3f', ' m')}, "
-         f"long {_cell(l2['long'], 1, '.3f', ' m')})." if prov else "no trained checkpoint"), "",
-        "![training curves](train/curves.png)", "",
+        *(training_lines(out / "pretrain", "Pretraining (`pretrain/`, the warm start of the model below)")
+          if config.pretrain_config else []),
+        *training_lines(out / "train", "The model (`train/`)"),
         "## Closed loop", "",
         f"Seeds {config.eval_seed} onwards (never used for training), planner latency "
         f"{config.planner_latency_s} s, through the safety supervisor. The model row is the shipped folder "

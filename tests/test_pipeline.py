@@ -1,5 +1,5 @@
-"""`parkpilot pipeline`: collect -> train -> ship -> eval -> report on a tiny config, resumable by stage;
-and the shipped format (int8 / fp16 weights) that the planner loads."""
+"""`parkpilot pipeline`: collect -> pretrain -> train -> ship -> eval -> report on a tiny config, resumable
+by stage; and the shipped format (int8 / fp16 weights) that the planner loads."""
 from __future__ import annotations
 
 import json
@@ -10,6 +10,7 @@ import torch
 
 from parkpilot.cli import main
 from parkpilot.learning import checkpoint as ckpt
+from parkpilot.learning.run_config import RunConfig
 from parkpilot.learning.ship import quantize, ship
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -22,6 +23,8 @@ range = "short"
 perturb = 0.3
 seed = 0
 workers = 1
+pretrain_config = "{pretrain}"
+pretrain_minutes = 5.0
 train_config = "{train}"
 train_minutes = 5.0
 train_processes = 1
@@ -36,7 +39,10 @@ eval_timeout_s = 4.0
 def pipeline_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("pipeline")
     cfg = tmp / "pipeline.toml"
-    cfg.write_text(TINY_PIPELINE.format(train=ROOT / "configs" / "tiny.toml"))
+    tiny = (ROOT / "configs" / "tiny.toml").read_text()
+    blind = tmp / "tiny_no_cameras.toml"                  # the pretrain stage's model: tiny.toml without cameras
+    blind.write_text(tiny.replace("[model]\n", "[model]\nuse_cameras = false\n", 1))
+    cfg.write_text(TINY_PIPELINE.format(pretrain=blind, train=ROOT / "configs" / "tiny.toml"))
     out = tmp / "run"
     assert main(["pipeline", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
     return cfg, out
@@ -45,8 +51,13 @@ def pipeline_run(tmp_path_factory):
 def test_pipeline_runs_every_stage_and_reports(pipeline_run):
     cfg, out = pipeline_run
     state = json.loads((out / "pipeline.json").read_text())
-    assert all(state["stages"][s]["done"] for s in ("collect", "train", "ship", "eval", "report"))
+    assert all(state["stages"][s]["done"] for s in ("collect", "pretrain", "train", "ship", "eval", "report"))
     assert state["stages"]["collect"]["episodes"] == 1
+    # the camera model started from the no-cameras one: the tensors they share are the pretrained ones
+    pretrained = ckpt.read_provenance(out / "pretrain" / "last")
+    assert pretrained["steps"] == 3 and ckpt.read_run_config(out / "pretrain" / "last", RunConfig).model.use_cameras is False
+    warm = ckpt.read_provenance(out / "train" / "last")["warm_start"]
+    assert Path(warm["path"]).resolve() == (out / "pretrain" / "last").resolve()
     collected = (out / "data" / "collect_config.toml").read_text()       # the pipeline's range and perturb
     assert 'range = "short"' in collected and "perturb = 0.3" in collected
     assert (out / "train" / "last" / "model.safetensors").exists()
@@ -59,7 +70,8 @@ def test_pipeline_runs_every_stage_and_reports(pipeline_run):
     report = (out / "report.md").read_text()
     assert "| shipped model (`model/`) | short | 1 |" in report
     assert "| expert (reference) | long | 1 |" in report
-    assert "train/curves.png" in report
+    assert "train/curves.png" in report and "pretrain/curves.png" in report
+    assert "Pretraining (`pretrain/`" in report and "short range, perturbed (sigma 0.3)" in report
 
 
 def test_pipeline_resumes_only_unfinished_stages(pipeline_run, capsys):
@@ -71,7 +83,7 @@ def test_pipeline_resumes_only_unfinished_stages(pipeline_run, capsys):
     before = (out / "model" / "model.safetensors").stat().st_mtime_ns
     assert main(["pipeline", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
     text = capsys.readouterr().out
-    assert "collect: done earlier" in text and "train: done earlier" in text and "eval: done earlier" in text
+    assert all(f"{s}: done earlier" in text for s in ("collect", "pretrain", "train", "eval"))
     assert (out / "report.md").exists()
     assert (out / "model" / "model.safetensors").stat().st_mtime_ns == before
 
@@ -90,12 +102,25 @@ def test_pipeline_refuses_other_config_and_foreign_folder(pipeline_run, tmp_path
     assert "notes.txt" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"
     for line, field in (("weights = 'int4'", "pipeline.weights"), ("range = 'medium'", "pipeline.range"),
-                        ("perturb = -0.1", "pipeline.perturb"), ("perturb = true", "pipeline.perturb")):
+                        ("perturb = -0.1", "pipeline.perturb"), ("perturb = true", "pipeline.perturb"),
+                        ("pretrain_minutes = 10.0", "pipeline.pretrain_minutes"),
+                        ("pretrain_config = 'configs/tiny.toml'", "pipeline.pretrain_minutes")):
         bad.write_text(f"[pipeline]\n{line}\n")
         assert main(["pipeline", "--config", str(bad), "--out", str(tmp_path / "y")]) == 2
         err = capsys.readouterr().err
         assert field in err and len(err.strip().splitlines()) == 1, (line, err)
         assert not (tmp_path / "y").exists()
+
+
+def test_pipeline_without_a_pretrain_config_skips_that_stage(tmp_path, capsys):
+    cfg = tmp_path / "pipeline.toml"
+    text = TINY_PIPELINE.format(pretrain="", train=ROOT / "configs" / "tiny.toml")
+    cfg.write_text(text.replace('pretrain_config = ""\npretrain_minutes = 5.0\n', ""))
+    assert main(["pipeline", "--config", str(cfg), "--out", str(tmp_path / "run"), "--until", "pretrain",
+                 "--quiet"]) == 0
+    state = json.loads((tmp_path / "run" / "pipeline.json").read_text())
+    assert state["stages"]["pretrain"]["skipped"] is True and state["stages"]["pretrain"]["done"] is True
+    assert "train" not in state["stages"] and not (tmp_path / "run" / "pretrain").exists()
 
 
 @pytest.mark.parametrize("scheme, tol, ratio", [("int8", 0.02, 3.0), ("fp16", 1e-3, 1.8)])
