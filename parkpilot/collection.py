@@ -779,6 +779,10 @@ def run_summary(config: CollectConfig, results: list[EpisodeResult], wall_s: flo
     `resumed_with`: episodes taken over from the killed run this one resumed (their wall time is not
     in wall_s)."""
     s = summarize(results, wall_s, config.workers)
+    # the rate of this attempt: its wall time covers only the episodes it ran (a resumed run that found
+    # every episode done ran none in a few ms, which summarize() alone would call millions a minute)
+    ran = len(results) - resumed_with
+    s["episodes_per_min"] = round(60.0 * ran / wall_s, 2) if wall_s > 0 and ran > 0 else 0.0
     s.update({"scene": config.scene, "range": config.range, "seed": config.seed, "out": config.out,
               "cameras": config.cameras, "planned_episodes": config.episodes, "complete": complete,
               "resumed_with": resumed_with or None})

@@ -117,8 +117,8 @@ def resolve(path: str) -> Path:
 def _ours(name: str) -> bool:
     """What the stages write (a folder may hold them before pipeline.json, e.g. a collection started by
     hand with the same settings: the collect stage resumes it)."""
-    return name in ("data", "pretrain", "train", "model", "model.tmp", "report.md", STATE_FILE, STATE_FILE + ".tmp") or \
-        name.startswith(("eval_", "expert_"))
+    return name in ("data", "pretrain", "train", "model", "model.tmp", "report.md", STATE_FILE,
+                    STATE_FILE + ".tmp") or name.startswith(("eval_", "expert_"))
 
 
 class Pipeline:

@@ -41,7 +41,8 @@ def metric_table(out: Path) -> list[str]:
 
 def training_lines(train_dir: Path, title: str) -> list[str]:
     """One training run's paragraph: steps, time, best validation, and its curves."""
-    prov = _read(train_dir / "best" / "provenance.json") or _read(train_dir / "last" / "provenance.json")
+    from parkpilot.pipeline import trained_checkpoint
+    prov = _read(trained_checkpoint(train_dir) / "provenance.json")
     if not prov:
         return [f"{title}: no trained checkpoint.", ""]
     fig = prov.get("figures") or {}
@@ -58,7 +59,8 @@ def training_lines(train_dir: Path, title: str) -> list[str]:
 def write_report(out: Path, config, state: dict) -> Path:
     out = Path(out)
     data = _read(out / "data" / "summary.json")
-    prov = _read(out / "train" / "best" / "provenance.json") or _read(out / "train" / "last" / "provenance.json")
+    from parkpilot.pipeline import trained_checkpoint
+    prov = _read(trained_checkpoint(out / "train") / "provenance.json")
     shipped = _read(out / "model" / "provenance.json")
     stages = state.get("stages", {})
     perturbed = f", perturbed (sigma {config.perturb})" if config.perturb else ""
@@ -87,8 +89,9 @@ def write_report(out: Path, config, state: dict) -> Path:
         f"`model/` ({shipped.get('shipped', {}).get('weights', '?')} weights, {size / 1e6:.1f} MB), the file "
         f"that would be committed.", "",
         *metric_table(out), "",
-        "TSR: target success; TFR: parked in a wrong slot; NTR: no target reached; CR: collision; APE / AOE: "
-        "position / orientation error of successes; AOT: their parking time.", "",
+        "TSR: target success; TFR: in the target slot, outside the success bounds; NTR: stopped in another "
+        "slot; CR: collision; other: a time-out or stopped outside any slot; APE / AOE: position / orientation "
+        "error of successes; AOT: their parking time (evaluation/closed_loop.py has the definitions).", "",
     ]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")

@@ -95,3 +95,11 @@ def test_killed_collect_leaves_no_worker_and_resume_completes_the_run(tmp_path, 
     assert sorted(p.name for p in out.glob("*.mcap")) == [f"expert_default_{i}.mcap" for i in range(4)]
     assert not list(out.glob("*.partial"))
     assert json.loads((out / "summary.json").read_text()) == summary
+    ran = 4 - summary["resumed_with"]                     # the rate is of the episodes this attempt ran
+    assert summary["episodes_per_min"] == (round(60.0 * ran / summary["wall_s"], 2) if ran else 0.0)
+    # Resuming a finished run runs nothing and changes no figure but the rate of that (empty) attempt.
+    assert main(ARGS + ["--workers", "1", "--out", str(out), "--resume", "--json"]) == 0
+    again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert again["resumed_with"] == 4 and again["episodes_per_min"] == 0.0
+    assert {k: v for k, v in again.items() if k not in ("wall_s", "episodes_per_min", "resumed_with")} == \
+        {k: v for k, v in summary.items() if k not in ("wall_s", "episodes_per_min", "resumed_with")}

@@ -53,9 +53,10 @@ def test_pipeline_runs_every_stage_and_reports(pipeline_run):
     state = json.loads((out / "pipeline.json").read_text())
     assert all(state["stages"][s]["done"] for s in ("collect", "pretrain", "train", "ship", "eval", "report"))
     assert state["stages"]["collect"]["episodes"] == 1
-    # the camera model started from the no-cameras one: the tensors they share are the pretrained ones
-    pretrained = ckpt.read_provenance(out / "pretrain" / "last")
-    assert pretrained["steps"] == 3 and ckpt.read_run_config(out / "pretrain" / "last", RunConfig).model.use_cameras is False
+    # the camera model was warm-started from the no-cameras one the pretrain stage trained
+    assert ckpt.read_provenance(out / "pretrain" / "last")["steps"] == 3
+    assert ckpt.read_run_config(out / "pretrain" / "last", RunConfig).model.use_cameras is False
+    assert ckpt.read_run_config(out / "train" / "last", RunConfig).model.use_cameras is True
     warm = ckpt.read_provenance(out / "train" / "last")["warm_start"]
     assert Path(warm["path"]).resolve() == (out / "pretrain" / "last").resolve()
     collected = (out / "data" / "collect_config.toml").read_text()       # the pipeline's range and perturb
