@@ -22,8 +22,8 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(VENV)/bin/parkpilot demo --out demo_out
 
-# From nothing to a checkpoint on this machine: collect, pretrain, train, ship, evaluate, report (parkpilot/pipeline.py).
-# Run it again after a kill: finished stages are kept. POLICY_OUT/report.md is the result.
+# From nothing to a checkpoint on this machine: collect, pretrain, train, ship, evaluate, report
+# (parkpilot/pipeline.py). Run it again after a kill: finished stages are kept. POLICY_OUT/report.md is the result.
 POLICY_OUT ?= runs/policy
 policy: $(STAMP)
 	$(VENV)/bin/parkpilot pipeline --config configs/pipeline.toml --out $(POLICY_OUT)
