@@ -96,7 +96,8 @@ def test_killed_collect_leaves_no_worker_and_resume_completes_the_run(tmp_path, 
     assert not list(out.glob("*.partial"))
     assert json.loads((out / "summary.json").read_text()) == summary
     ran = 4 - summary["resumed_with"]                     # the rate is of the episodes this attempt ran
-    assert summary["episodes_per_min"] == (round(60.0 * ran / summary["wall_s"], 2) if ran else 0.0)
+    # (wall_s is rounded to 10 ms in the summary: the rate computed from it again agrees to 1 %)
+    assert summary["episodes_per_min"] == (pytest.approx(60.0 * ran / summary["wall_s"], rel=0.01) if ran else 0.0)
     # Resuming a finished run runs nothing and changes no figure but the rate of that (empty) attempt.
     assert main(ARGS + ["--workers", "1", "--out", str(out), "--resume", "--json"]) == 0
     again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
