@@ -778,19 +778,19 @@ def run_summary(config: CollectConfig, results: list[EpisodeResult], wall_s: flo
     """summarize() plus what the run was (what `parkpilot collect` prints and writes to summary.json).
     `resumed_with`: episodes taken over from the killed run this one resumed (their wall time is not
     in wall_s)."""
-    s = summarize(results, wall_s, config.workers)
-    # the rate of this attempt: its wall time covers only the episodes it ran (a resumed run that found
-    # every episode done ran none in a few ms, which summarize() alone would call millions a minute)
-    ran = len(results) - resumed_with
-    s["episodes_per_min"] = round(60.0 * ran / wall_s, 2) if wall_s > 0 and ran > 0 else 0.0
+    s = summarize(results, wall_s, config.workers, resumed_with=resumed_with)
     s.update({"scene": config.scene, "range": config.range, "seed": config.seed, "out": config.out,
               "cameras": config.cameras, "planned_episodes": config.episodes, "complete": complete,
               "resumed_with": resumed_with or None})
     return s
 
 
-def summarize(results: list[EpisodeResult], wall_s: float, workers: int = 1) -> dict:
+def summarize(results: list[EpisodeResult], wall_s: float, workers: int = 1, resumed_with: int = 0) -> dict:
+    """`resumed_with`: how many of `results` an earlier attempt ran, outside `wall_s`."""
     n = len(results)
+    # the rate of this attempt: its wall time covers only the episodes it ran (a resumed run that found
+    # every episode done ran none in a few ms, which would otherwise be millions a minute)
+    ran = n - resumed_with
 
     def rate(k: int) -> float:
         return round(k / n, 4) if n else 0.0
@@ -823,7 +823,7 @@ def summarize(results: list[EpisodeResult], wall_s: float, workers: int = 1) -> 
         "bytes": sum(r.bytes for r in results),
         "sim_s": round(sim, 1),
         "wall_s": round(wall_s, 2),
-        "episodes_per_min": round(60.0 * n / wall_s, 2) if wall_s > 0 else 0.0,
+        "episodes_per_min": round(60.0 * ran / wall_s, 2) if wall_s > 0 and ran > 0 else 0.0,
         # Simulated seconds per wall second of one worker (cameras included when rendered).
         "realtime_factor": round(sim / ep_wall, 2) if ep_wall > 0 else 0.0,
         "mean_plan_s": round(float(np.mean([r.plan_s for r in results])), 3) if n else 0.0,

@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from parkpilot.config import to_dict
+from parkpilot.pipeline import STAGES, trained_checkpoint
 
 COLUMNS = (("TSR", "tsr", 100, ".0f", " %"), ("TFR", "tfr", 100, ".0f", " %"), ("NTR", "ntr", 100, ".0f", " %"),
            ("CR", "cr", 100, ".0f", " %"), ("other", "other_rate", 100, ".0f", " %"), ("APE", "ape_m", 1, ".3f", " m"),
@@ -41,7 +42,6 @@ def metric_table(out: Path) -> list[str]:
 
 def training_lines(train_dir: Path, title: str) -> list[str]:
     """One training run's paragraph: steps, time, best validation, and its curves."""
-    from parkpilot.pipeline import trained_checkpoint
     prov = _read(trained_checkpoint(train_dir) / "provenance.json")
     if not prov:
         return [f"{title}: no trained checkpoint.", ""]
@@ -59,7 +59,6 @@ def training_lines(train_dir: Path, title: str) -> list[str]:
 def write_report(out: Path, config, state: dict) -> Path:
     out = Path(out)
     data = _read(out / "data" / "summary.json")
-    from parkpilot.pipeline import trained_checkpoint
     prov = _read(trained_checkpoint(out / "train") / "provenance.json")
     shipped = _read(out / "model" / "provenance.json")
     stages = state.get("stages", {})
@@ -72,7 +71,7 @@ def write_report(out: Path, config, state: dict) -> Path:
         "## Stages", "",
         "| stage | wall time |", "|---|---|",
         *[f"| {name} | {stages.get(name, {}).get('wall_s', 0) / 60:.1f} min |" for name in
-          ("collect", "pretrain", "train", "ship", "eval") if name in stages],
+          STAGES if name != "report" and name in stages],
         "", "## Configuration", "", "```toml", "[pipeline]",
         *[f"{k} = {json.dumps(v)}" for k, v in to_dict(config).items()], "```", "",
         "## Demonstrations", "",
